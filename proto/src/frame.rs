@@ -1,10 +1,9 @@
 //! Framing: header, CRC, bincode payload, and the incremental decoder.
 
-use bincode::config::{Configuration, Fixint, LittleEndian, Limit};
+use bincode::config::{Configuration, Fixint, Limit, LittleEndian};
 
 use crate::message::{
-    CameraFrame, Fault, Heartbeat, Hello, Kind, Message, Reject, RobotState, Stop,
-    VelocityCommand,
+    CameraFrame, Fault, Heartbeat, Hello, Kind, Message, Reject, RobotState, Stop, VelocityCommand,
 };
 
 /// First four bytes of every frame.
@@ -108,7 +107,9 @@ impl Header {
     /// Reads a header from the first [`HEADER_LEN`] bytes; checks only the magic.
     fn parse(b: &[u8; HEADER_LEN]) -> Result<Self, ProtoError> {
         if b[0..4] != MAGIC {
-            return Err(ProtoError::BadMagic { found: b[0..4].to_vec() });
+            return Err(ProtoError::BadMagic {
+                found: b[0..4].to_vec(),
+            });
         }
         Ok(Self {
             version: u16::from_le_bytes([b[4], b[5]]),
@@ -180,14 +181,18 @@ pub struct Decoder {
 impl Default for Decoder {
     /// A decoder accepting payloads up to [`DEFAULT_MAX_PAYLOAD`].
     fn default() -> Self {
-        Self { max_payload: DEFAULT_MAX_PAYLOAD }
+        Self {
+            max_payload: DEFAULT_MAX_PAYLOAD,
+        }
     }
 }
 
 impl Decoder {
     /// A decoder accepting payloads up to `max_payload` bytes (capped at 16 MiB).
     pub fn new(max_payload: u32) -> Self {
-        Self { max_payload: max_payload.min(HARD_MAX_PAYLOAD as u32) }
+        Self {
+            max_payload: max_payload.min(HARD_MAX_PAYLOAD as u32),
+        }
     }
 
     /// The largest payload this decoder accepts.
@@ -201,18 +206,25 @@ impl Decoder {
     pub fn check_header(&self, buf: &[u8]) -> Result<Option<(Header, Kind)>, ProtoError> {
         let n = buf.len().min(4);
         if buf[..n] != MAGIC[..n] {
-            return Err(ProtoError::BadMagic { found: buf[..n].to_vec() });
+            return Err(ProtoError::BadMagic {
+                found: buf[..n].to_vec(),
+            });
         }
         let Some(head) = buf.first_chunk::<HEADER_LEN>() else {
             return Ok(None);
         };
         let header = Header::parse(head)?;
         if header.version != PROTOCOL_VERSION {
-            return Err(ProtoError::UnsupportedVersion { found: header.version });
+            return Err(ProtoError::UnsupportedVersion {
+                found: header.version,
+            });
         }
         let kind = Kind::from_code(header.kind).ok_or(ProtoError::UnknownKind(header.kind))?;
         if header.len > self.max_payload {
-            return Err(ProtoError::Oversize { len: header.len, max: self.max_payload });
+            return Err(ProtoError::Oversize {
+                len: header.len,
+                max: self.max_payload,
+            });
         }
         Ok(Some((header, kind)))
     }
@@ -233,7 +245,10 @@ impl Decoder {
         let payload = &frame[HEADER_LEN..];
         let computed = crc(&frame[..12], payload);
         if computed != header.crc {
-            return Err(ProtoError::BadCrc { expected: header.crc, computed });
+            return Err(ProtoError::BadCrc {
+                expected: header.crc,
+                computed,
+            });
         }
         let msg = decode_payload(kind, payload)?;
         Ok(Some((msg, total)))
@@ -241,15 +256,46 @@ impl Decoder {
 }
 
 fn decode_as<T: bincode::Decode<()>>(kind: Kind, payload: &[u8]) -> Result<T, ProtoError> {
-    let (value, used) = bincode::decode_from_slice::<T, _>(payload, CONFIG)
-        .map_err(|e| ProtoError::Payload { kind, reason: e.to_string() })?;
+    let (value, used) =
+        bincode::decode_from_slice::<T, _>(payload, CONFIG).map_err(|e| ProtoError::Payload {
+            kind,
+            reason: e.to_string(),
+        })?;
     if used != payload.len() {
-        return Err(ProtoError::TrailingBytes { kind, extra: payload.len() - used });
+        return Err(ProtoError::TrailingBytes {
+            kind,
+            extra: payload.len() - used,
+        });
     }
     Ok(value)
 }
 
+/// Checks that the `u64` count at `offset` (a string or byte container) fits in what is left of
+/// the payload, so that decoding never allocates more than the frame itself carries.
+fn check_container(kind: Kind, payload: &[u8], offset: usize) -> Result<(), ProtoError> {
+    let count = payload
+        .get(offset..offset + 8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0xff; 8])));
+    match count {
+        Some(n) if n <= (payload.len() - offset - 8) as u64 => Ok(()),
+        Some(n) => Err(ProtoError::Payload {
+            kind,
+            reason: format!("container of {n} bytes at offset {offset} exceeds the payload"),
+        }),
+        None => Err(ProtoError::Payload {
+            kind,
+            reason: format!("payload ends before offset {}", offset + 8),
+        }),
+    }
+}
+
 fn decode_payload(kind: Kind, payload: &[u8]) -> Result<Message, ProtoError> {
+    match kind {
+        Kind::Hello => check_container(kind, payload, 6)?,
+        Kind::Reject | Kind::Fault => check_container(kind, payload, 4)?,
+        Kind::Frame => check_container(kind, payload, 24)?,
+        Kind::Command | Kind::State | Kind::Stop | Kind::Heartbeat => {}
+    }
     Ok(match kind {
         Kind::Hello => Message::Hello(decode_as::<Hello>(kind, payload)?),
         Kind::Reject => Message::Reject(decode_as::<Reject>(kind, payload)?),

@@ -39,10 +39,10 @@ mod frame;
 mod message;
 
 pub use frame::{
-    Decoder, HEADER_LEN, Header, MAGIC, PROTOCOL_VERSION, ProtoError, DEFAULT_MAX_PAYLOAD, encode,
+    DEFAULT_MAX_PAYLOAD, Decoder, HEADER_LEN, Header, MAGIC, PROTOCOL_VERSION, ProtoError, encode,
     encode_payload,
 };
 pub use message::{
-    CameraFrame, Fault, FaultCode, Heartbeat, Hello, Kind, Message, Mode, Pose, Reject,
-    RejectCode, RobotLimits, RobotState, Role, Stop, Twist, VelocityCommand,
+    CameraFrame, Fault, FaultCode, Heartbeat, Hello, Kind, Message, Mode, Pose, Reject, RejectCode,
+    RobotLimits, RobotState, Role, Stop, Twist, VelocityCommand,
 };

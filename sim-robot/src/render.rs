@@ -40,7 +40,13 @@ pub struct Camera {
 
 impl Default for Camera {
     fn default() -> Self {
-        Self { width: 256, height: 256, focal_px: 300.0, supersample: 4, noise_sigma: 1.5 }
+        Self {
+            width: 256,
+            height: 256,
+            focal_px: 300.0,
+            supersample: 4,
+            noise_sigma: 1.5,
+        }
     }
 }
 
@@ -97,7 +103,11 @@ impl Texture {
         let octaves: Vec<(usize, f32, u64)> = (1..=7)
             .map(|k| {
                 let pitch = 1usize << k;
-                (pitch, (pitch as f32).powf(0.6), seed.wrapping_mul(0x9E37_79B9).wrapping_add(k))
+                (
+                    pitch,
+                    (pitch as f32).powf(0.6),
+                    seed.wrapping_mul(0x9E37_79B9).wrapping_add(k),
+                )
             })
             .collect();
         for (row, line) in texels.chunks_exact_mut(n).enumerate() {
@@ -109,7 +119,12 @@ impl Texture {
             }
         }
         normalise(&mut texels);
-        Self { width: n, height: n, texels: texels.into(), metres_per_texel: PROCEDURAL_PITCH_M }
+        Self {
+            width: n,
+            height: n,
+            texels: texels.into(),
+            metres_per_texel: PROCEDURAL_PITCH_M,
+        }
     }
 
     /// A texture from an image file (any format the `image` crate reads; colour becomes luma),
@@ -120,11 +135,18 @@ impl Texture {
         }
         let name = path.display().to_string();
         let img = image::open(path)
-            .map_err(|source| RenderError::Texture { path: name.clone(), source })?
+            .map_err(|source| RenderError::Texture {
+                path: name.clone(),
+                source,
+            })?
             .into_luma8();
         let (width, height) = img.dimensions();
         if width < 16 || height < 16 {
-            return Err(RenderError::TextureTooSmall { path: name, width, height });
+            return Err(RenderError::TextureTooSmall {
+                path: name,
+                width,
+                height,
+            });
         }
         let texels: Vec<f32> = img.into_raw().into_iter().map(f32::from).collect();
         Ok(Self {
@@ -174,7 +196,8 @@ fn value_noise(col: usize, row: usize, pitch: usize, seed: u64) -> f32 {
 
 /// A hash of a lattice point to [-1, 1] (SplitMix64 finaliser).
 fn lattice(x: u64, y: u64, seed: u64) -> f32 {
-    let mut z = seed ^ x.wrapping_mul(0xD6E8_FEB8_6659_FD93) ^ y.wrapping_mul(0xA076_1D64_78BD_642F);
+    let mut z =
+        seed ^ x.wrapping_mul(0xD6E8_FEB8_6659_FD93) ^ y.wrapping_mul(0xA076_1D64_78BD_642F);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^= z >> 31;
@@ -185,7 +208,11 @@ fn lattice(x: u64, y: u64, seed: u64) -> f32 {
 fn normalise(texels: &mut [f32]) {
     let n = texels.len() as f64;
     let mean = texels.iter().map(|&t| f64::from(t)).sum::<f64>() / n;
-    let var = texels.iter().map(|&t| (f64::from(t) - mean).powi(2)).sum::<f64>() / n;
+    let var = texels
+        .iter()
+        .map(|&t| (f64::from(t) - mean).powi(2))
+        .sum::<f64>()
+        / n;
     let gain = 45.0 / var.sqrt().max(1e-9);
     for t in texels {
         *t = ((f64::from(*t) - mean) * gain + 128.0).clamp(0.0, 255.0) as f32;
@@ -204,7 +231,11 @@ pub struct Renderer {
 impl Renderer {
     /// A renderer for `camera` over `texture`, with sensor noise seeded by `seed`.
     pub fn new(camera: Camera, texture: Texture, seed: u64) -> Self {
-        Self { camera, texture, rng: ChaCha8Rng::seed_from_u64(seed) }
+        Self {
+            camera,
+            texture,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
     }
 
     /// The camera model.
@@ -218,8 +249,18 @@ impl Renderer {
     /// # Panics
     /// If `out.len()` is not width×height.
     pub fn render_exact(&self, pose: &Pose, out: &mut [f32]) {
-        let Camera { width, height, focal_px, supersample, .. } = self.camera;
-        assert_eq!(out.len(), width * height, "output buffer must hold width*height pixels");
+        let Camera {
+            width,
+            height,
+            focal_px,
+            supersample,
+            ..
+        } = self.camera;
+        assert_eq!(
+            out.len(),
+            width * height,
+            "output buffer must hold width*height pixels"
+        );
         let s = supersample.max(1);
         let scale = pose.z / focal_px;
         let (sin, cos) = pose.theta.sin_cos();
@@ -252,7 +293,11 @@ impl Renderer {
         self.render_exact(pose, &mut exact);
         let sigma = self.camera.noise_sigma;
         for (o, &e) in out.iter_mut().zip(&exact) {
-            let noise = if sigma > 0.0 { sigma * gaussian(&mut self.rng) } else { 0.0 };
+            let noise = if sigma > 0.0 {
+                sigma * gaussian(&mut self.rng)
+            } else {
+                0.0
+            };
             *o = (f64::from(e) + noise).round().clamp(0.0, 255.0) as u8;
         }
     }
@@ -261,7 +306,11 @@ impl Renderer {
     pub fn render_occluded(&mut self, out: &mut [u8]) {
         let sigma = self.camera.noise_sigma;
         for o in out.iter_mut() {
-            let noise = if sigma > 0.0 { sigma * gaussian(&mut self.rng) } else { 0.0 };
+            let noise = if sigma > 0.0 {
+                sigma * gaussian(&mut self.rng)
+            } else {
+                0.0
+            };
             *o = (8.0 + noise).round().clamp(0.0, 255.0) as u8;
         }
     }
@@ -290,9 +339,18 @@ mod tests {
 
     #[test]
     fn same_seed_same_frames() {
-        let camera = Camera { width: 48, height: 40, ..Camera::default() };
+        let camera = Camera {
+            width: 48,
+            height: 40,
+            ..Camera::default()
+        };
         let texture = Texture::procedural(3);
-        let pose = Pose { x: 0.01, y: -0.02, z: 0.3, theta: 0.4 };
+        let pose = Pose {
+            x: 0.01,
+            y: -0.02,
+            z: 0.3,
+            theta: 0.4,
+        };
         let (mut a, mut b) = (vec![0u8; 48 * 40], vec![0u8; 48 * 40]);
         Renderer::new(camera.clone(), texture.clone(), 9).render(&pose, &mut a);
         Renderer::new(camera, texture, 9).render(&pose, &mut b);
@@ -304,11 +362,15 @@ mod tests {
         let t = Texture::procedural(1);
         // Fine scale: neighbouring samples 1 mm apart differ; coarse: 10 cm apart differ more.
         let fine: f32 = (0..200)
-            .map(|i| (t.sample(i as f64 * 0.003, 0.0) - t.sample(i as f64 * 0.003 + 0.001, 0.0)).abs())
+            .map(|i| {
+                (t.sample(i as f64 * 0.003, 0.0) - t.sample(i as f64 * 0.003 + 0.001, 0.0)).abs()
+            })
             .sum::<f32>()
             / 200.0;
         let coarse: f32 = (0..200)
-            .map(|i| (t.sample(i as f64 * 0.003, 0.0) - t.sample(i as f64 * 0.003 + 0.1, 0.0)).abs())
+            .map(|i| {
+                (t.sample(i as f64 * 0.003, 0.0) - t.sample(i as f64 * 0.003 + 0.1, 0.0)).abs()
+            })
             .sum::<f32>()
             / 200.0;
         assert!(fine > 2.0, "fine-scale contrast {fine}");
