@@ -14,6 +14,8 @@
 //! The payload is the message encoded with bincode 2 in fixed-width little-endian form (see
 //! `PROTOCOL.md` beside this crate for every message byte by byte, with golden vectors).
 //!
+//! Times are microseconds since the UNIX epoch ([`now_us`]).
+//!
 //! The [`Decoder`] is incremental: [`Decoder::decode`] returns `Ok(None)` while a frame is
 //! incomplete and an error when the bytes can never become a valid frame. It checks the length
 //! against its maximum before waiting for (or allocating) the payload and never panics.
@@ -35,8 +37,11 @@
 //! assert_eq!((back, used), (msg, wire.len()));
 //! ```
 
+mod clock;
 mod frame;
 mod message;
+
+pub use clock::now_us;
 
 pub use frame::{
     DEFAULT_MAX_PAYLOAD, Decoder, HEADER_LEN, Header, MAGIC, PROTOCOL_VERSION, ProtoError, encode,

@@ -1,1 +1,47 @@
-//! x
+//! Image registration for vservo by phase-only correlation (POC), after the paper's §3.1 and
+//! Algorithm 1, in the convention of DESIGN §1.
+//!
+//! Given a key image `f` and a current image `g`, [`Registrar::register`] returns the feature
+//! ξ = (ξx, ξy, 1/κ, θ) such that `g(p) ≈ f(ξxy + (1/κ)·R(−θ)·p)` for every centred pixel
+//! `p = (c − (W−1)/2, r − (H−1)/2)`, plus the POC peak height as the confidence of the match.
+//!
+//! How: translation by POC (Eq. 4) with Hann windowing and a Gaussian spectral weighting whose
+//! Gaussian peak a log-parabola fits exactly; rotation and scale by POC between log-polar
+//! resampled log-magnitude spectra (Eq. 5) with the paper's band cut; the θ / θ+π ambiguity
+//! resolved by the higher translation peak (Step 4); then, beyond the paper, a Gauss-Newton
+//! refinement of all four parameters on the image intensities. Everything is planned once per
+//! size; a per-frame call allocates nothing.
+//!
+//! What it does not do: general affine or projective registration (4 DOF only, as the paper's
+//! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or
+//! relay/key-frame management (the reference module does that).
+//!
+//! ```
+//! use vservo_vision::{Config, ImageView, Registrar};
+//!
+//! // A smooth procedural texture and a copy shifted by (3, -2) px: g(p) = f(p + ξ).
+//! let tex = |x: f64, y: f64| 128.0 + 50.0 * (0.21 * x + 0.05 * y).sin() + 40.0 * (0.13 * y - 0.07 * x).cos();
+//! let n = 64;
+//! let key: Vec<u8> = (0..n * n).map(|i| tex((i % n) as f64, (i / n) as f64) as u8).collect();
+//! let cur: Vec<u8> = (0..n * n).map(|i| tex((i % n) as f64 + 3.0, (i / n) as f64 - 2.0) as u8).collect();
+//!
+//! let mut reg = Registrar::new(Config::new(n, n))?;
+//! reg.set_key(&ImageView::new(n, n, &key)?)?;
+//! let r = reg.register(&ImageView::new(n, n, &cur)?)?;
+//! assert!((r.feature.xi_x - 3.0).abs() < 0.2 && (r.feature.xi_y + 2.0).abs() < 0.2);
+//! assert!(r.feature.theta.abs() < 0.01 && (r.feature.inv_kappa - 1.0).abs() < 0.01);
+//! # Ok::<(), vservo_vision::VisionError>(())
+//! ```
+
+mod error;
+mod fft2;
+mod image;
+mod poc;
+mod refine;
+mod registrar;
+mod warp;
+pub mod yardstick;
+
+pub use error::VisionError;
+pub use image::ImageView;
+pub use registrar::{Config, Feature, MIN_SIZE, MIN_STD_DEV, Registrar, Registration, Translation};

@@ -1,10 +1,118 @@
-//! `vservo bench` (placeholder until its issue lands).
+//! `vservo bench`: times the registration stages on this machine (like `openssl speed`).
+
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use vservo_vision::yardstick::ComplexFft2;
+use vservo_vision::{Config, ImageView, Registrar};
 
 /// Command-line arguments of `vservo bench`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Image size N (N x N pixels, default 256 as in the paper).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Print one JSON object {"size","fft_us","poc_us","register_us"}.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A smooth procedural texture sampled with DESIGN §1: `img(p) = tex(ξ + (1/κ)·R(−θ)·p)`.
+fn render(n: usize, xi: (f64, f64), inv_kappa: f64, theta: f64) -> Vec<u8> {
+    let waves: Vec<(f64, f64, f64, f64)> = (0..60)
+        .map(|i| {
+            let i = f64::from(i);
+            let f = 0.01 + 0.29 * (i * 0.618_034).fract();
+            let a = i * 2.399_963;
+            (f * a.cos(), f * a.sin(), i * 1.7, 6.0 * (0.01 / f).sqrt())
+        })
+        .collect();
+    let (c, s) = (theta.cos(), theta.sin());
+    let half = (n as f64 - 1.0) / 2.0;
+    let mut out = vec![0u8; n * n];
+    for r in 0..n {
+        for col in 0..n {
+            let (u, v) = (col as f64 - half, r as f64 - half);
+            let x = xi.0 + inv_kappa * (c * u + s * v);
+            let y = xi.1 + inv_kappa * (-s * u + c * v);
+            let val: f64 = waves
+                .iter()
+                .map(|&(fx, fy, ph, a)| a * (std::f64::consts::TAU * (fx * x + fy * y) + ph).sin())
+                .sum();
+            out[r * n + col] = (128.0 + val).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+/// Median wall time of `f` in microseconds over about half a second of runs (at least 15).
+fn median_us(mut f: impl FnMut()) -> f64 {
+    for _ in 0..3 {
+        f();
+    }
+    let t0 = Instant::now();
+    f();
+    let once = t0.elapsed().max(Duration::from_nanos(100));
+    let runs = ((0.5 / once.as_secs_f64()) as usize).clamp(15, 5000);
+    let mut times: Vec<f64> = (0..runs)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
 
 /// Runs `vservo bench`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`vservo bench` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let n = args.size;
+    let mut reg = Registrar::new(Config::new(n, n)).with_context(|| format!("--size {n}"))?;
+    let key = render(n, (0.0, 0.0), 1.0, 0.0);
+    let shifted = render(n, (0.047 * n as f64, -0.03 * n as f64), 1.0, 0.0);
+    let similar = render(n, (0.047 * n as f64, -0.03 * n as f64), 1.12, 2.4);
+    reg.set_key(&ImageView::new(n, n, &key)?)?;
+    let shifted = ImageView::new(n, n, &shifted)?;
+    let similar = ImageView::new(n, n, &similar)?;
+
+    let mut fft = ComplexFft2::new(n, n);
+    let fft_us = median_us(|| {
+        std::hint::black_box(fft.process());
+    });
+    let mut failed = None;
+    let poc_us = median_us(|| {
+        if let Err(e) = reg.translate(std::hint::black_box(&shifted)) {
+            failed = Some(e);
+        }
+    });
+    let register_us = median_us(|| {
+        if let Err(e) = reg.register(std::hint::black_box(&similar)) {
+            failed = Some(e);
+        }
+    });
+    if let Some(e) = failed {
+        return Err(e).context("registration failed on the benchmark images");
+    }
+    if args.json {
+        let obj = serde_json::json!({
+            "size": n,
+            "fft_us": fft_us,
+            "poc_us": poc_us,
+            "register_us": register_us,
+        });
+        println!("{obj}");
+    } else {
+        println!("size {n}x{n}, medians:");
+        println!("  complex f32 2-D FFT (rustfft)   {fft_us:>9.1} us");
+        println!(
+            "  translation-only POC            {poc_us:>9.1} us  ({:.2} FFT-times)",
+            poc_us / fft_us
+        );
+        println!(
+            "  full registration               {register_us:>9.1} us  ({:.2} FFT-times)",
+            register_us / fft_us
+        );
+    }
+    Ok(())
 }

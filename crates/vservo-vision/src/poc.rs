@@ -1,0 +1,210 @@
+//! Phase-only correlation building blocks (paper §3.1.1, Eq. 4): spectral weighting, the
+//! normalised cross-power spectrum, and the sub-pixel peak of the POC surface.
+
+use rustfft::num_complex::Complex32;
+
+/// Gaussian spectral weighting over the transposed half spectrum of a `w x h` image
+/// (`weight[kx * h + ky]`), normalised so that the full-spectrum sum is 1.
+///
+/// A Gaussian weight `exp(-2π²σ²|f|²)` (f in cycles/px) turns the POC delta of Eq. (4) into a
+/// spatial Gaussian of standard deviation `sigma_px`, whose sub-pixel centre a 3-point
+/// log-parabola recovers exactly (see [`find_peak`]); it also damps the noisy high frequencies.
+/// With the normalisation, identical images give a POC peak of exactly 1.
+pub(crate) fn gaussian_weights(w: usize, h: usize, sigma_px: f64) -> Vec<f32> {
+    let wc = w / 2 + 1;
+    let mut out = vec![0.0f32; wc * h];
+    let c = -2.0 * std::f64::consts::PI.powi(2) * sigma_px * sigma_px;
+    let mut total = 0.0f64;
+    for kx in 0..wc {
+        let fx = kx as f64 / w as f64;
+        let mult = if kx == 0 || (w.is_multiple_of(2) && kx == w / 2) {
+            1.0
+        } else {
+            2.0
+        };
+        for ky in 0..h {
+            let kys = if ky <= h / 2 {
+                ky as f64
+            } else {
+                ky as f64 - h as f64
+            };
+            let fy = kys / h as f64;
+            let v = (c * (fx * fx + fy * fy)).exp();
+            total += mult * v;
+            out[kx * h + ky] = v as f32;
+        }
+    }
+    for v in &mut out {
+        *v = (f64::from(*v) / total) as f32;
+    }
+    out
+}
+
+/// How the second spectrum enters the cross-power spectrum.
+#[derive(Clone, Copy)]
+pub(crate) enum Second<'a> {
+    /// `A·conj(B)`: the ordinary Eq. (4).
+    Conj,
+    /// `A·B·phase`: Eq. (4) against B's image rotated by 180° about the image centre, whose
+    /// spectrum is `conj(B)·conj(phase)` for a real image (`phase = e^{-i2π(kx/w + ky/h)}`).
+    Rotated180(&'a [Complex32]),
+}
+
+/// Normalised, weighted cross-power spectrum (Eq. 4): `out = weight · A·conj(B) / |A·conj(B)|`.
+/// Bins where either spectrum vanishes contribute nothing (no division by zero, no NaN).
+pub(crate) fn cross_power(
+    a: &[Complex32],
+    b: &[Complex32],
+    second: Second<'_>,
+    weight: &[f32],
+    out: &mut [Complex32],
+) {
+    match second {
+        Second::Conj => {
+            for (((o, &x), &y), &wt) in out.iter_mut().zip(a).zip(b).zip(weight) {
+                *o = normalise(x * y.conj(), wt);
+            }
+        }
+        Second::Rotated180(phase) => {
+            for ((((o, &x), &y), &wt), &ph) in out.iter_mut().zip(a).zip(b).zip(weight).zip(phase) {
+                *o = normalise(x * y * ph, wt);
+            }
+        }
+    }
+}
+
+#[inline]
+fn normalise(z: Complex32, weight: f32) -> Complex32 {
+    let m2 = z.norm_sqr();
+    if m2 > 1e-30 && m2.is_finite() {
+        z * (weight / m2.sqrt())
+    } else {
+        Complex32::new(0.0, 0.0)
+    }
+}
+
+/// The peak of a POC surface.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Peak {
+    /// Sub-pixel position along x (columns), signed: in `(-w/2, w/2]`.
+    pub(crate) dx: f64,
+    /// Sub-pixel position along y (rows), signed.
+    pub(crate) dy: f64,
+    /// Height of the fitted peak, clamped to `0..=1`.
+    pub(crate) height: f64,
+}
+
+/// Integer maximum of the periodic `w x h` surface `r`, refined per axis by a 3-point
+/// log-parabola (exact for the Gaussian peak that [`gaussian_weights`] produces), with a plain
+/// parabola as fallback where a neighbour is not positive.
+pub(crate) fn find_peak(r: &[f32], w: usize, h: usize) -> Peak {
+    let mut best = 0usize;
+    let mut best_v = f32::NEG_INFINITY;
+    for (i, &v) in r.iter().enumerate() {
+        if v > best_v {
+            best_v = v;
+            best = i;
+        }
+    }
+    let (x0, y0) = (best % w, best / w);
+    let at = |x: usize, y: usize| f64::from(r[y * w + x]);
+    let c = at(x0, y0);
+    let (fx, ax) = fit3(at((x0 + w - 1) % w, y0), c, at((x0 + 1) % w, y0));
+    let (fy, ay) = fit3(at(x0, (y0 + h - 1) % h), c, at(x0, (y0 + 1) % h));
+    let signed = |i: usize, n: usize, f: f64| {
+        let i = i as f64 + f;
+        if i > n as f64 / 2.0 { i - n as f64 } else { i }
+    };
+    let height = if c > 0.0 { c * ax * ay } else { 0.0 };
+    let height = if height.is_finite() {
+        height.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    Peak {
+        dx: signed(x0, w, fx),
+        dy: signed(y0, h, fy),
+        height,
+    }
+}
+
+/// Sub-sample offset in `[-1, 1]` and amplitude gain (vertex / centre, ≥ 1) of three samples.
+fn fit3(m: f64, c: f64, p: f64) -> (f64, f64) {
+    if m > 0.0 && c > 0.0 && p > 0.0 {
+        let (lm, lc, lp) = (m.ln(), c.ln(), p.ln());
+        let curv = lm - 2.0 * lc + lp;
+        if curv < 0.0 {
+            let off = (0.5 * (lm - lp) / curv).clamp(-1.0, 1.0);
+            let gain = (-(lp - lm).powi(2) / (8.0 * curv)).exp();
+            return (off, gain.max(1.0));
+        }
+    }
+    let curv = m - 2.0 * c + p;
+    if curv < 0.0 && c > 0.0 {
+        let off = (0.5 * (m - p) / curv).clamp(-1.0, 1.0);
+        let vertex = c - (p - m).powi(2) / (8.0 * curv);
+        return (off, (vertex / c).max(1.0));
+    }
+    (0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_parabola_recovers_a_sampled_gaussian_exactly() {
+        let (w, h) = (16usize, 12usize);
+        for &(cx, cy) in &[(3.3f64, 4.8f64), (15.6, 0.2), (7.5, 6.0)] {
+            let mut r = vec![0.0f32; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut ddx = x as f64 - cx;
+                    let mut ddy = y as f64 - cy;
+                    ddx -= (ddx / w as f64).round() * w as f64;
+                    ddy -= (ddy / h as f64).round() * h as f64;
+                    r[y * w + x] = (0.8 * (-(ddx * ddx + ddy * ddy) / 2.0).exp()) as f32;
+                }
+            }
+            let p = find_peak(&r, w, h);
+            let ex = if cx > w as f64 / 2.0 {
+                cx - w as f64
+            } else {
+                cx
+            };
+            assert!((p.dx - ex).abs() < 1e-4, "{} vs {ex}", p.dx);
+            assert!((p.dy - cy).abs() < 1e-4, "{} vs {cy}", p.dy);
+            assert!((p.height - 0.8).abs() < 1e-4, "{}", p.height);
+        }
+    }
+
+    #[test]
+    fn weights_sum_to_one_over_the_full_spectrum() {
+        for &(w, h) in &[(32usize, 32usize), (33, 40)] {
+            let wt = gaussian_weights(w, h, 1.0);
+            let wc = w / 2 + 1;
+            let mut s = 0.0f64;
+            for kx in 0..wc {
+                let m = if kx == 0 || (w.is_multiple_of(2) && kx == w / 2) {
+                    1.0
+                } else {
+                    2.0
+                };
+                for ky in 0..h {
+                    s += m * f64::from(wt[kx * h + ky]);
+                }
+            }
+            assert!((s - 1.0).abs() < 1e-5, "{s}");
+        }
+    }
+
+    #[test]
+    fn zero_spectra_give_zero_cross_power() {
+        let a = vec![Complex32::new(0.0, 0.0); 8];
+        let b = vec![Complex32::new(1.0, 2.0); 8];
+        let wt = vec![1.0f32; 8];
+        let mut out = vec![Complex32::new(9.0, 9.0); 8];
+        cross_power(&a, &b, Second::Conj, &wt, &mut out);
+        assert!(out.iter().all(|z| z.re == 0.0 && z.im == 0.0));
+    }
+}

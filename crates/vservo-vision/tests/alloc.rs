@@ -1,0 +1,90 @@
+//! The per-frame calls allocate nothing after warm-up (DESIGN §2: plan once, reuse buffers).
+
+mod util;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use util::{Texture, render};
+use vservo_vision::{Config, ImageView, Registrar};
+
+/// Counts every allocation made through the global allocator.
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+#[allow(
+    unsafe_code,
+    reason = "a global allocator must implement the unsafe GlobalAlloc trait"
+)]
+// SAFETY: every method forwards to `System` with the caller's arguments unchanged, so the
+// GlobalAlloc contract holds exactly as for `System`; the counter has no effect on memory.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: forwarded unchanged; the caller upholds `alloc`'s contract.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: as above.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: as above; `ptr` was allocated by `System` through this allocator.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: as above.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn register_and_translate_allocate_nothing_after_warm_up() {
+    let n = 128;
+    let tex = Texture::new(5);
+    let key = render(&tex, n, n, (0.0, 0.0), 1.0, 0.0, 1.0, 1);
+    let frames: Vec<Vec<u8>> = (0..4)
+        .map(|i| {
+            render(
+                &tex,
+                n,
+                n,
+                (i as f64 * 3.0, -2.0),
+                1.0 + 0.05 * i as f64,
+                0.7 * i as f64,
+                1.0,
+                9 + i,
+            )
+        })
+        .collect();
+    let mut reg = Registrar::new(Config::new(n, n)).expect("plan");
+    reg.set_key(&ImageView::new(n, n, &key).expect("view"))
+        .expect("key");
+    // Warm-up: the first calls may touch lazily initialised runtime state.
+    let _ = reg
+        .register(&ImageView::new(n, n, &frames[0]).expect("view"))
+        .expect("register");
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let mut peaks = 0.0;
+    for _ in 0..3 {
+        for f in &frames {
+            let view = ImageView::new(n, n, f).expect("view");
+            peaks += reg.register(&view).expect("register").peak;
+            peaks += reg.translate(&view).expect("poc").peak;
+        }
+    }
+    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    assert_eq!(
+        after - before,
+        0,
+        "per-frame calls allocated {} times",
+        after - before
+    );
+    assert!(peaks > 1.0, "the calls did real work");
+}

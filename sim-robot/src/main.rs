@@ -1,0 +1,190 @@
+//! `sim-robot`: the simulated robot PC (see the library docs).
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Parser;
+use sim_robot::render::{Camera, Texture};
+use sim_robot::server::{self, Faults, SimConfig};
+use vservo_proto::Pose;
+
+/// A simulated robot PC with a virtual camera, speaking vservo's wire format.
+#[derive(Debug, Parser)]
+#[command(name = "sim-robot", version, about)]
+struct Args {
+    /// Address to listen on; port 0 picks a free port (printed on stdout).
+    #[arg(long, default_value = "127.0.0.1:7700")]
+    listen: SocketAddr,
+    /// Texture image for the plane (default: a built-in procedural texture).
+    #[arg(long)]
+    texture: Option<PathBuf>,
+    /// Texel pitch of --texture, m.
+    #[arg(long, default_value_t = 0.0005)]
+    texel_m: f64,
+    /// Seed of the procedural texture.
+    #[arg(long, default_value_t = 7)]
+    texture_seed: u64,
+    /// Start pose X,Y,Z,THETA (m, m, m, rad).
+    #[arg(long, value_parser = parse_pose, default_value = "0,0,0.25,0")]
+    pose: Pose,
+    /// Camera focal length, px.
+    #[arg(long, default_value_t = 300.0)]
+    focal: f64,
+    /// Camera image width and height, px.
+    #[arg(long, default_value_t = 256)]
+    size: usize,
+    /// Sub-samples per pixel along each axis.
+    #[arg(long, default_value_t = 4)]
+    supersample: usize,
+    /// Sensor noise, gray levels (standard deviation).
+    #[arg(long, default_value_t = 1.5)]
+    noise: f64,
+    /// Camera frame period, s (0: camera off).
+    #[arg(long, default_value_t = 0.125)]
+    camera_period: f64,
+    /// Delay from exposure to delivery of a frame, s.
+    #[arg(long, default_value_t = 0.030)]
+    capture_latency: f64,
+    /// Actuator lag time constant, s.
+    #[arg(long, default_value_t = 0.05)]
+    lag: f64,
+    /// Largest linear speed, m/s.
+    #[arg(long, default_value_t = 0.5)]
+    max_linear: f64,
+    /// Largest angular speed, rad/s.
+    #[arg(long, default_value_t = 2.0)]
+    max_angular: f64,
+    /// Largest linear acceleration, m/s².
+    #[arg(long, default_value_t = 5.0)]
+    max_linear_accel: f64,
+    /// Largest angular acceleration, rad/s².
+    #[arg(long, default_value_t = 20.0)]
+    max_angular_accel: f64,
+    /// Command watchdog timeout, ms.
+    #[arg(long, default_value_t = 250)]
+    watchdog_ms: u32,
+    /// Physics rate, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    physics_hz: f64,
+    /// State report rate, Hz.
+    #[arg(long, default_value_t = 100.0)]
+    state_hz: f64,
+    /// Seed of the sensor noise and fault dice.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Largest payload accepted from the controller, bytes.
+    #[arg(long, default_value_t = 65536)]
+    max_payload: u32,
+    /// Log the true pose at the state rate to this CSV file.
+    #[arg(long)]
+    pose_log: Option<PathBuf>,
+    /// Fault: drop this fraction (0..1) of state messages.
+    #[arg(long, default_value_t = 0.0)]
+    drop_states: f64,
+    /// Fault: delay every state message by this many seconds.
+    #[arg(long, default_value_t = 0.0)]
+    delay_states: f64,
+    /// Fault: the camera stops streaming this many seconds after the handshake.
+    #[arg(long)]
+    camera_stall_after: Option<f64>,
+    /// Fault: close the connection this many seconds after the handshake.
+    #[arg(long)]
+    close_after: Option<f64>,
+    /// Fault: cover the lens this many seconds after the handshake.
+    #[arg(long)]
+    occlude_after: Option<f64>,
+    /// Fault: keep the lens covered this long (default: for ever).
+    #[arg(long)]
+    occlude_for: Option<f64>,
+}
+
+fn parse_pose(s: &str) -> Result<Pose, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [x, y, z, theta] if v.iter().all(|c| c.is_finite()) && z > 0.0 => {
+            Ok(Pose { x, y, z, theta })
+        }
+        _ => Err(format!("expected X,Y,Z,THETA with Z > 0, got {s:?}")),
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let texture = match &args.texture {
+        Some(p) => Texture::from_file(p, args.texel_m)?,
+        None => Texture::procedural(args.texture_seed),
+    };
+    let mut cfg = SimConfig::with_texture(texture);
+    cfg.initial_pose = args.pose;
+    cfg.camera = Camera {
+        width: args.size,
+        height: args.size,
+        focal_px: args.focal,
+        supersample: args.supersample,
+        noise_sigma: args.noise,
+    };
+    cfg.camera_period_s = args.camera_period;
+    cfg.capture_latency_s = args.capture_latency;
+    cfg.robot.lag_s = args.lag;
+    cfg.robot.limits.max_linear_mps = args.max_linear;
+    cfg.robot.limits.max_angular_rps = args.max_angular;
+    cfg.robot.limits.max_linear_accel = args.max_linear_accel;
+    cfg.robot.limits.max_angular_accel = args.max_angular_accel;
+    cfg.robot.limits.watchdog_ms = args.watchdog_ms;
+    cfg.physics_hz = args.physics_hz;
+    cfg.state_hz = args.state_hz;
+    cfg.seed = args.seed;
+    cfg.max_payload = args.max_payload;
+    cfg.pose_log = args.pose_log;
+    cfg.faults = Faults {
+        drop_state_fraction: args.drop_states,
+        delay_state_s: args.delay_states,
+        camera_stall_after_s: args.camera_stall_after,
+        close_after_s: args.close_after,
+        occlude_after_s: args.occlude_after,
+        occlude_for_s: args.occlude_for,
+    };
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let listener = tokio::net::TcpListener::bind(args.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", args.listen))?;
+        let addr = listener.local_addr()?;
+        let mut out = std::io::stdout();
+        writeln!(out, "sim-robot listening on {addr}")?;
+        out.flush()?;
+        server::run(listener, cfg, shutdown_signal()).await?;
+        Ok(())
+    })
+}
+
+/// Completes on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    use tokio::signal::unix::{SignalKind, signal};
+    match signal(SignalKind::terminate()) {
+        Ok(mut term) => {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+        }
+        Err(_) => {
+            tokio::signal::ctrl_c().await.ok();
+        }
+    }
+}
