@@ -34,18 +34,37 @@ fn main() -> anyhow::Result<()> {
     let (mut seq, mut last_cmd, mut last_print) = (0u64, Instant::now(), Instant::now());
     let mut frames = 0;
     while start.elapsed() < Duration::from_millis(1600) {
-        if start.elapsed() < Duration::from_secs(1) && last_cmd.elapsed() >= Duration::from_millis(20) {
+        if start.elapsed() < Duration::from_secs(1)
+            && last_cmd.elapsed() >= Duration::from_millis(20)
+        {
             seq += 1;
-            let twist = Twist { vx: 0.02, vy: 0.0, vz: 0.0, wz: 0.1 };
+            let twist = Twist {
+                vx: 0.02,
+                vy: 0.0,
+                vz: 0.0,
+                wz: 0.1,
+            };
             out.clear();
-            encode(&Message::Command(VelocityCommand { seq, send_time_us: now_us(), twist, ttl_ms: 250 }), &mut out)?;
+            encode(
+                &Message::Command(VelocityCommand {
+                    seq,
+                    send_time_us: now_us(),
+                    twist,
+                    ttl_ms: 250,
+                }),
+                &mut out,
+            )?;
             stream.write_all(&out)?;
             last_cmd = Instant::now();
         }
         match stream.read(&mut chunk) {
             Ok(0) => anyhow::bail!("sim-robot closed the connection"),
             Ok(n) => buf.extend_from_slice(&chunk[..n]),
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
             Err(e) => return Err(e.into()),
         }
         while let Some((msg, used)) = decoder.decode(&buf)? {
@@ -53,7 +72,15 @@ fn main() -> anyhow::Result<()> {
             match msg {
                 Message::Hello(h) => println!("robot {:?}: limits {:?}", h.peer_name, h.limits),
                 Message::State(s) if last_print.elapsed() >= Duration::from_millis(200) => {
-                    println!("t={:.2}s pose=({:.4}, {:.4}, {:.4}, {:.4}) mode={:?}", start.elapsed().as_secs_f64(), s.pose.x, s.pose.y, s.pose.z, s.pose.theta, s.mode);
+                    println!(
+                        "t={:.2}s pose=({:.4}, {:.4}, {:.4}, {:.4}) mode={:?}",
+                        start.elapsed().as_secs_f64(),
+                        s.pose.x,
+                        s.pose.y,
+                        s.pose.z,
+                        s.pose.theta,
+                        s.mode
+                    );
                     last_print = Instant::now();
                 }
                 Message::Frame(f) => {

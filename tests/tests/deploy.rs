@@ -40,8 +40,14 @@ fn unit_keeps_what_the_daemon_needs() {
         assert!(has(k, v), "deploy/vservo.service lacks {k}={v}");
     }
     // Real-time priority must stay possible.
-    assert!(!has("RestrictRealtime", "yes"), "RestrictRealtime=yes would forbid SCHED_FIFO");
-    assert!(!has("PrivateNetwork", "yes"), "the daemon needs the network to reach the robot");
+    assert!(
+        !has("RestrictRealtime", "yes"),
+        "RestrictRealtime=yes would forbid SCHED_FIFO"
+    );
+    assert!(
+        !has("PrivateNetwork", "yes"),
+        "the daemon needs the network to reach the robot"
+    );
 }
 
 #[test]
@@ -53,7 +59,9 @@ fn unit_exposure_is_at_most_2_5() {
     {
         Ok(out) => out,
         Err(e) if std::env::var_os("CI").is_none() => {
-            eprintln!("systemd-analyze not available here ({e}); CI installs it and runs this check");
+            eprintln!(
+                "systemd-analyze not available here ({e}); CI installs it and runs this check"
+            );
             return;
         }
         Err(e) => panic!("systemd-analyze is required in CI: {e}"),
@@ -62,7 +70,12 @@ fn unit_exposure_is_at_most_2_5() {
     let line = text
         .lines()
         .find(|l| l.contains("Overall exposure level"))
-        .unwrap_or_else(|| panic!("no exposure line in:\n{text}\n{}", String::from_utf8_lossy(&out.stderr)));
+        .unwrap_or_else(|| {
+            panic!(
+                "no exposure line in:\n{text}\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            )
+        });
     let level: f64 = line
         .split(':')
         .nth(1)

@@ -7,7 +7,10 @@ use sim_robot::render::{Camera, Renderer, Texture};
 use vservo_proto::Pose;
 
 fn vservo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vservo")).args(args).output().expect("vservo runs")
+    Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args(args)
+        .output()
+        .expect("vservo runs")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -17,11 +20,18 @@ fn temp_dir(name: &str) -> PathBuf {
 }
 
 fn save_view(path: &Path, pose: &Pose, size: usize) {
-    let camera = Camera { width: size, height: size, ..Camera::default() };
+    let camera = Camera {
+        width: size,
+        height: size,
+        ..Camera::default()
+    };
     let mut r = Renderer::new(camera, Texture::procedural(5), 3);
     let mut px = vec![0u8; size * size];
     r.render(pose, &mut px);
-    image::GrayImage::from_raw(size as u32, size as u32, px).unwrap().save(path).unwrap();
+    image::GrayImage::from_raw(size as u32, size as u32, px)
+        .unwrap()
+        .save(path)
+        .unwrap();
 }
 
 #[test]
@@ -34,26 +44,56 @@ fn help_and_version() {
     }
     let out = vservo(&["--version"]);
     assert!(out.status.success());
-    assert_eq!(String::from_utf8(out.stdout).unwrap().trim(), format!("vservo {}", env!("CARGO_PKG_VERSION")));
+    assert_eq!(
+        String::from_utf8(out.stdout).unwrap().trim(),
+        format!("vservo {}", env!("CARGO_PKG_VERSION"))
+    );
 }
 
 #[test]
 fn register_json_recovers_the_rendered_motion() {
     let dir = temp_dir("register");
     let (key, cur) = (dir.join("key.png"), dir.join("cur.png"));
-    let k = Pose { x: 0.0, y: 0.0, z: 0.25, theta: 0.0 };
-    let c = Pose { x: 0.004, y: -0.002, z: 0.26, theta: 2.5 };
+    let k = Pose {
+        x: 0.0,
+        y: 0.0,
+        z: 0.25,
+        theta: 0.0,
+    };
+    let c = Pose {
+        x: 0.004,
+        y: -0.002,
+        z: 0.26,
+        theta: 2.5,
+    };
     save_view(&key, &k, 256);
     save_view(&cur, &c, 256);
-    let out = vservo(&["register", key.to_str().unwrap(), cur.to_str().unwrap(), "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = vservo(&[
+        "register",
+        key.to_str().unwrap(),
+        cur.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8(out.stdout).unwrap();
-    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("exactly one JSON object");
+    let v: serde_json::Value =
+        serde_json::from_str(stdout.trim()).expect("exactly one JSON object");
     // DESIGN.md §1 with Θ0 = 0: ξxy = (f/Z0)·ΔXY, 1/κ = Z/Z0, θ = Θ0 - Θ wrapped to (-π, π].
     let f = 300.0 / 0.25;
-    let expect = [("xi_x", 0.004 * f, 0.05), ("xi_y", -0.002 * f, 0.05), ("inv_kappa", 0.26 / 0.25, 5e-4), ("theta", -2.5, 1e-3)];
+    let expect = [
+        ("xi_x", 0.004 * f, 0.05),
+        ("xi_y", -0.002 * f, 0.05),
+        ("inv_kappa", 0.26 / 0.25, 5e-4),
+        ("theta", -2.5, 1e-3),
+    ];
     for (key, want, tol) in expect {
-        let got = v[key].as_f64().unwrap_or_else(|| panic!("{key} missing in {stdout}"));
+        let got = v[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key} missing in {stdout}"));
         assert!((got - want).abs() < tol, "{key}: {got} vs {want}");
     }
     assert!(v["peak"].as_f64().unwrap() > 0.2);
@@ -64,11 +104,24 @@ fn register_json_recovers_the_rendered_motion() {
 fn register_bad_input_is_one_line_and_non_zero() {
     let dir = temp_dir("register-bad");
     let small = dir.join("small.png");
-    save_view(&small, &Pose { x: 0.0, y: 0.0, z: 0.25, theta: 0.0 }, 64);
+    save_view(
+        &small,
+        &Pose {
+            x: 0.0,
+            y: 0.0,
+            z: 0.25,
+            theta: 0.0,
+        },
+        64,
+    );
     let text = dir.join("not-an-image.png");
     std::fs::write(&text, "hello").unwrap();
     let missing = dir.join("missing.png");
-    for (a, b, what) in [(&missing, &small, "missing.png"), (&text, &small, "not-an-image.png"), (&small, &small, "small.png")] {
+    for (a, b, what) in [
+        (&missing, &small, "missing.png"),
+        (&text, &small, "not-an-image.png"),
+        (&small, &small, "small.png"),
+    ] {
         let out = vservo(&["register", a.to_str().unwrap(), b.to_str().unwrap()]);
         assert!(!out.status.success(), "{what} must fail");
         let err = String::from_utf8(out.stderr).unwrap();
@@ -81,9 +134,17 @@ fn register_bad_input_is_one_line_and_non_zero() {
 #[test]
 fn bench_json_reports_the_three_stages() {
     let out = vservo(&["bench", "--size", "64", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     assert_eq!(v["size"].as_u64(), Some(64));
-    let (fft, poc, reg) = (v["fft_us"].as_f64().unwrap(), v["poc_us"].as_f64().unwrap(), v["register_us"].as_f64().unwrap());
+    let (fft, poc, reg) = (
+        v["fft_us"].as_f64().unwrap(),
+        v["poc_us"].as_f64().unwrap(),
+        v["register_us"].as_f64().unwrap(),
+    );
     assert!(fft > 0.0 && poc > fft && reg > poc, "{v}");
 }
