@@ -157,12 +157,10 @@ pub async fn run(
                 info!(%peer, "controller connected");
                 let shared = shared.clone();
                 tokio::spawn(async move {
-                    match session(stream, &shared).await {
+                    match session(stream, Slot(shared)).await {
                         Ok(()) => info!(%peer, "controller disconnected"),
                         Err(e) => warn!(%peer, "session ended: {e}"),
                     }
-                    shared.robot().connection_lost();
-                    shared.busy.store(false, Ordering::Release);
                 });
             }
         }
@@ -170,6 +168,18 @@ pub async fn run(
     shared.stop.store(true, Ordering::Release);
     physics.join().ok();
     result
+}
+
+/// The one controller slot, held by a session. Dropping it stops the robot (as on a lost
+/// connection) and frees the slot; sessions drop it *before* closing their socket, so a
+/// controller that sees the close can reconnect at once.
+struct Slot(Arc<Shared>);
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.0.robot().connection_lost();
+        self.0.busy.store(false, Ordering::Release);
+    }
 }
 
 async fn refuse(mut stream: TcpStream) {
@@ -281,7 +291,8 @@ async fn send(tx: &mpsc::Sender<Message>, msg: Message) {
     tx.send(msg).await.ok();
 }
 
-async fn session(stream: TcpStream, shared: &Arc<Shared>) -> Result<(), SessionError> {
+async fn session(stream: TcpStream, slot: Slot) -> Result<(), SessionError> {
+    let shared = &slot.0.clone();
     let (mut rd, mut wr) = stream.into_split();
     let decoder = Decoder::new(shared.cfg.max_payload);
     let mut buf = Vec::with_capacity(4096);
@@ -316,6 +327,7 @@ async fn session(stream: TcpStream, shared: &Arc<Shared>) -> Result<(), SessionE
         Err(e) => Some(reject(RejectCode::BadHandshake, e.to_string())),
     };
     if let Some(msg) = refusal {
+        drop(slot);
         let reason = format!("{msg:?}");
         encode(&msg, &mut out)?;
         wr.write_all(&out).await?;
@@ -355,6 +367,7 @@ async fn session(stream: TcpStream, shared: &Arc<Shared>) -> Result<(), SessionE
         )
         .await;
     }
+    drop(slot);
     drop(tx);
     writer.await.ok();
     result

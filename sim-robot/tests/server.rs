@@ -291,8 +291,7 @@ fn bad_input_closes_and_server_survives(addr: &str, bytes: &[u8], half_close: bo
         "{what}: no Protocol fault before close: {msgs:?}"
     );
     drop(c);
-    // The next client is served normally (the session slot is released asynchronously).
-    std::thread::sleep(Duration::from_millis(50));
+    // The next client is served at once: the slot is freed before the close is visible.
     let mut next = Client::connect(addr);
     next.hello();
     next.next_state();
@@ -336,7 +335,9 @@ fn bad_input_gives_a_typed_error_and_the_server_keeps_serving() {
     bad[4] = 9;
     bad_input_closes_and_server_survives(&sim.addr, &bad, false, "wrong version");
 
-    // A Hello of another version is refused with VersionMismatch.
+    // A Hello of another version is refused with VersionMismatch. The previous client closed
+    // its end itself, so give the server a moment to see that.
+    std::thread::sleep(Duration::from_millis(200));
     let mut c = Client::connect(&sim.addr);
     c.send(&Message::Hello(Hello {
         protocol_version: 2,

@@ -77,3 +77,32 @@ impl ComplexFft2 {
         self.buf[0]
     }
 }
+
+/// A synthetic `n x n` view of a smooth texture (60 sinusoids) for timing, sampled with
+/// DESIGN §1: `img(p) = tex(ξ + (1/κ)·R(−θ)·p)`. Used by `vservo bench` and the criterion bench.
+pub fn sinusoid_view(n: usize, xi: (f64, f64), inv_kappa: f64, theta: f64) -> Vec<u8> {
+    let waves: Vec<(f64, f64, f64, f64)> = (0..60)
+        .map(|i| {
+            let i = f64::from(i);
+            let f = 0.01 + 0.29 * (i * 0.618_034).fract();
+            let a = i * 2.399_963;
+            (f * a.cos(), f * a.sin(), i * 1.7, 6.0 * (0.01 / f).sqrt())
+        })
+        .collect();
+    let (c, s) = (theta.cos(), theta.sin());
+    let half = (n as f64 - 1.0) / 2.0;
+    let mut out = vec![0u8; n * n];
+    for r in 0..n {
+        for col in 0..n {
+            let (u, v) = (col as f64 - half, r as f64 - half);
+            let x = xi.0 + inv_kappa * (c * u + s * v);
+            let y = xi.1 + inv_kappa * (-s * u + c * v);
+            let val: f64 = waves
+                .iter()
+                .map(|&(fx, fy, ph, a)| a * (std::f64::consts::TAU * (fx * x + fy * y) + ph).sin())
+                .sum();
+            out[r * n + col] = (128.0 + val).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}

@@ -3,7 +3,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
-use vservo_vision::yardstick::ComplexFft2;
+use vservo_vision::yardstick::{ComplexFft2, sinusoid_view};
 use vservo_vision::{Config, ImageView, Registrar};
 
 /// Command-line arguments of `vservo bench`.
@@ -15,34 +15,6 @@ pub struct Args {
     /// Print one JSON object {"size","fft_us","poc_us","register_us"}.
     #[arg(long)]
     pub json: bool,
-}
-
-/// A smooth procedural texture sampled with DESIGN §1: `img(p) = tex(ξ + (1/κ)·R(−θ)·p)`.
-fn render(n: usize, xi: (f64, f64), inv_kappa: f64, theta: f64) -> Vec<u8> {
-    let waves: Vec<(f64, f64, f64, f64)> = (0..60)
-        .map(|i| {
-            let i = f64::from(i);
-            let f = 0.01 + 0.29 * (i * 0.618_034).fract();
-            let a = i * 2.399_963;
-            (f * a.cos(), f * a.sin(), i * 1.7, 6.0 * (0.01 / f).sqrt())
-        })
-        .collect();
-    let (c, s) = (theta.cos(), theta.sin());
-    let half = (n as f64 - 1.0) / 2.0;
-    let mut out = vec![0u8; n * n];
-    for r in 0..n {
-        for col in 0..n {
-            let (u, v) = (col as f64 - half, r as f64 - half);
-            let x = xi.0 + inv_kappa * (c * u + s * v);
-            let y = xi.1 + inv_kappa * (-s * u + c * v);
-            let val: f64 = waves
-                .iter()
-                .map(|&(fx, fy, ph, a)| a * (std::f64::consts::TAU * (fx * x + fy * y) + ph).sin())
-                .sum();
-            out[r * n + col] = (128.0 + val).round().clamp(0.0, 255.0) as u8;
-        }
-    }
-    out
 }
 
 /// Median wall time of `f` in microseconds over about half a second of runs (at least 15).
@@ -69,9 +41,9 @@ fn median_us(mut f: impl FnMut()) -> f64 {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let n = args.size;
     let mut reg = Registrar::new(Config::new(n, n)).with_context(|| format!("--size {n}"))?;
-    let key = render(n, (0.0, 0.0), 1.0, 0.0);
-    let shifted = render(n, (0.047 * n as f64, -0.03 * n as f64), 1.0, 0.0);
-    let similar = render(n, (0.047 * n as f64, -0.03 * n as f64), 1.12, 2.4);
+    let key = sinusoid_view(n, (0.0, 0.0), 1.0, 0.0);
+    let shifted = sinusoid_view(n, (0.047 * n as f64, -0.03 * n as f64), 1.0, 0.0);
+    let similar = sinusoid_view(n, (0.047 * n as f64, -0.03 * n as f64), 1.12, 2.4);
     reg.set_key(&ImageView::new(n, n, &key)?)?;
     let shifted = ImageView::new(n, n, &shifted)?;
     let similar = ImageView::new(n, n, &similar)?;
