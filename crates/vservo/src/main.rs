@@ -22,6 +22,21 @@ enum Command {
     Bench(cmd::bench::Args),
     /// Run one of the paper's simulations.
     Sim(cmd::sim::Args),
+    /// Extract the reference trajectory of a teaching video (paper §3.2-3.3, §6.1).
+    Extract(cmd::extract::Args),
+    /// Run the daemon: follow a reference with the robot (exit 78 on a bad config).
+    Run(cmd::run::Args),
+}
+
+/// `vservo run`, whose bad-config errors exit with `EX_CONFIG` (78) rather than 1.
+fn run_daemon(args: cmd::run::Args) -> std::process::ExitCode {
+    match cmd::run::run(args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("vservo: {err:#}");
+            cmd::run::exit_code(&err)
+        }
+    }
 }
 
 fn main() -> std::process::ExitCode {
@@ -30,6 +45,8 @@ fn main() -> std::process::ExitCode {
         Command::Register(args) => cmd::register::run(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Sim(args) => cmd::sim::run(args),
+        Command::Extract(args) => cmd::extract::run(args),
+        Command::Run(args) => return run_daemon(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

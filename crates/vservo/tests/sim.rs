@@ -110,9 +110,9 @@ fn late_spread(csv: &str, column: &str, z0: f64) -> f64 {
 }
 
 /// Done when: `vservo sim paper-5.3` (4 s, 2x2 supersampling) — every estimator ends near the
-/// true Z0 (measured: scale 3.9e-4, translation 1.3e-5, Kalman 1.5e-5 relative), the scale method
-/// keeps moving more than the translation method (late spread 2.9e-4 vs 1.3e-5), and the Kalman
-/// filter settles within 0.1 % at least as early as either RLS (measured 0.125 s).
+/// true Z0 (measured: scale 1.4e-3, translation 1.2e-4, Kalman 1.2e-4 relative), the scale method
+/// keeps moving more than the translation method, and the Kalman filter settles within 0.1 % at
+/// least as early as either RLS (measured 0.125 s; the scale RLS may never settle: `null`).
 #[test]
 fn paper_5_3_short_estimators_converge_scale_oscillates_more() {
     let cfg = with(CONFIG_53, &[("duration-s", "4.0"), ("supersample", "2")]);
@@ -129,7 +129,15 @@ fn paper_5_3_short_estimators_converge_scale_oscillates_more() {
         let fin = num(&s, &["estimators", e, "final"]);
         assert!((fin / z0 - 1.0).abs() - err(e) < 1e-12);
     }
-    let settle = |e: &str| num(&s, &["estimators", e, "settle_s"]);
+    // `null` means "never settled within 0.1 %" (an oscillating estimator): later than any time.
+    let settle = |e: &str| {
+        let v = &s["estimators"][e]["settle_s"];
+        assert!(
+            v.is_null() || v.is_f64(),
+            "{e}.settle_s must be a number or null: {v}"
+        );
+        v.as_f64().unwrap_or(f64::INFINITY)
+    };
     assert!(settle("kalman") <= 1.0, "{}", settle("kalman"));
     assert!(settle("kalman") <= settle("rls_translation"));
     assert!(settle("kalman") <= settle("rls_scale"));

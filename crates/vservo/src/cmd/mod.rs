@@ -1,5 +1,7 @@
 //! The subcommands of `vservo`, one module each.
 
 pub mod bench;
+pub mod extract;
 pub mod register;
+pub mod run;
 pub mod sim;

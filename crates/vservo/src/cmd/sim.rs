@@ -11,7 +11,7 @@
 mod output;
 mod paper43;
 mod paper53;
-mod plot;
+pub(crate) mod plot;
 
 use std::path::PathBuf;
 

@@ -1,0 +1,104 @@
+//! Lock-free "newest value wins" handoff between threads.
+//!
+//! A [`Mailbox`] holds at most one value. The producer overwrites whatever is there
+//! ([`Mailbox::publish`], never blocks, never allocates: `crossbeam_queue::ArrayQueue` with
+//! capacity 1 and `force_push`); the consumer takes the newest value if there is one
+//! ([`Mailbox::take`], never blocks) and keeps it for as long as it needs it. A value that was
+//! overwritten before being taken is counted ([`Mailbox::overwritten`]), which is how skipped
+//! camera frames show up.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crossbeam_queue::ArrayQueue;
+
+/// A single-slot, lock-free, overwrite-on-publish mailbox.
+#[derive(Debug)]
+pub struct Mailbox<T> {
+    slot: ArrayQueue<T>,
+    published: AtomicU64,
+    overwritten: AtomicU64,
+}
+
+impl<T> Default for Mailbox<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T> Mailbox<T> {
+    /// An empty mailbox.
+    #[must_use]
+    pub fn new() -> Self {
+        Self {
+            slot: ArrayQueue::new(1),
+            published: AtomicU64::new(0),
+            overwritten: AtomicU64::new(0),
+        }
+    }
+
+    /// Puts `value` in the mailbox, replacing (and returning) an untaken older one.
+    pub fn publish(&self, value: T) -> Option<T> {
+        self.published.fetch_add(1, Ordering::Relaxed);
+        let old = self.slot.force_push(value);
+        if old.is_some() {
+            self.overwritten.fetch_add(1, Ordering::Relaxed);
+        }
+        old
+    }
+
+    /// Takes the newest value, if one was published since the last take.
+    pub fn take(&self) -> Option<T> {
+        self.slot.pop()
+    }
+
+    /// Values published so far.
+    pub fn published(&self) -> u64 {
+        self.published.load(Ordering::Relaxed)
+    }
+
+    /// Values replaced before the consumer took them.
+    pub fn overwritten(&self) -> u64 {
+        self.overwritten.load(Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+
+    #[test]
+    fn consumer_sees_the_newest_and_overwrites_are_counted() {
+        let m = Mailbox::new();
+        assert!(m.take().is_none());
+        m.publish(1);
+        m.publish(2);
+        m.publish(3);
+        assert_eq!(m.take(), Some(3));
+        assert_eq!(m.take(), None);
+        assert_eq!((m.published(), m.overwritten()), (3, 2));
+    }
+
+    #[test]
+    fn concurrent_values_arrive_in_order_and_the_last_is_never_lost() {
+        let m = Arc::new(Mailbox::new());
+        let p = m.clone();
+        let producer = std::thread::spawn(move || {
+            for i in 1..=100_000u64 {
+                p.publish(i);
+            }
+        });
+        let mut last = 0;
+        loop {
+            if let Some(v) = m.take() {
+                assert!(v > last, "{v} after {last}");
+                last = v;
+                if v == 100_000 {
+                    break;
+                }
+            }
+        }
+        producer.join().unwrap();
+    }
+}

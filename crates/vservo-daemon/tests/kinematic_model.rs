@@ -1,0 +1,181 @@
+//! The daemon's control logic against a kinematic model of sim-robot's loop, in simulated time
+//! (no threads, no sockets): 125 ms camera, 30 ms capture latency, 50 ms first-order actuator
+//! lag, λ = 1.5, a spiral reference sampled at the camera rate like a teaching video.
+//!
+//! Issue 6's claim: the RMS ξxy tracking error relative to feedback only (Eq. 1) is about 0.14
+//! in `paper` mode (Eq. 7, one command per frame), 0.06 with a fast control thread, and 0.0024
+//! with the lag preview. Asserted: preview ≤ 0.03 and paper ≤ 0.2; the fast-thread ratio is
+//! printed and must lie between the two.
+
+use std::sync::Arc;
+
+use sim_robot::kinematics::{Robot, RobotParams};
+use vservo_control::{Feature, Jacobian, Pose, geometry};
+use vservo_daemon::config::Config;
+use vservo_daemon::control::{Command, ControlCore, Measurement, TickInput};
+use vservo_proto::{RobotLimits, Twist, VelocityCommand};
+use vservo_reference::{Metadata, Reference, Sample};
+
+const F_PX: f64 = 300.0;
+const KEY: Pose = Pose::new(0.0, 0.0, 0.25, 0.0);
+const CAMERA_PERIOD_US: u64 = 125_000;
+const CAPTURE_LATENCY_US: u64 = 30_000;
+const DURATION_S: f64 = 10.0;
+const BASE_US: u64 = 1_000_000_000;
+
+/// The spiral (Table 1's shape, scaled to the camera's field of view): a circle of radius R
+/// through the key pose, period 5 s, rising in Z.
+fn spiral(t: f64) -> (Pose, [f64; 4]) {
+    let (r, w, vz) = (0.02, 2.0 * std::f64::consts::PI / 5.0, 0.004);
+    let pose = Pose::new(
+        KEY.x() + r * ((w * t).cos() - 1.0),
+        KEY.y() + r * (w * t).sin(),
+        KEY.z() + vz * t,
+        KEY.theta(),
+    );
+    let rate = [-r * w * (w * t).sin(), r * w * (w * t).cos(), vz, 0.0];
+    (pose, rate)
+}
+
+fn reference() -> Reference {
+    let j = Jacobian::new(F_PX, KEY.z(), KEY.theta()).unwrap();
+    let n = (DURATION_S / 0.125).round() as usize;
+    let samples = (0..=n)
+        .map(|i| {
+            let t = i as f64 * 0.125;
+            let (pose, rate) = spiral(t);
+            Sample {
+                t,
+                xi: geometry::feature(&KEY, &pose, F_PX),
+                dxi: Feature(j.matrix() * vservo_control::nalgebra::Vector4::from(rate)),
+                peak: 1.0,
+                relay: 0,
+                interpolated: false,
+            }
+        })
+        .collect();
+    Reference::new(Metadata::new(256, 256, 0.125), samples).unwrap()
+}
+
+/// Runs the loop; returns the RMS ξxy tracking error (px) after the first second.
+fn run(control: &str) -> f64 {
+    let text = format!(
+        "[reference]\nfile = \"model.csv\"\n[camera]\nfocal-length-px = {F_PX}\n\
+         [depth]\nz0-m = {}\n[control]\nlambda = 1.5\nperiod-s = 0.001\n\
+         max-acceleration = [20.0, 20.0, 20.0, 50.0]\n{control}\n",
+        KEY.z()
+    );
+    let cfg = Config::parse(&text, "model").unwrap();
+    let mut core = ControlCore::new(&cfg, Arc::new(reference())).unwrap();
+    // sim-robot's 50 ms lag; limits wide enough never to act.
+    let params = RobotParams {
+        lag_s: 0.05,
+        limits: RobotLimits {
+            max_linear_mps: 1.0,
+            max_angular_rps: 5.0,
+            max_linear_accel: 50.0,
+            max_angular_accel: 100.0,
+            watchdog_ms: 1000,
+        },
+    };
+    let mut robot = Robot::new(
+        params,
+        vservo_proto::Pose {
+            x: KEY.x(),
+            y: KEY.y(),
+            z: KEY.z(),
+            theta: KEY.theta(),
+        },
+    );
+    let truth =
+        |p: vservo_proto::Pose| geometry::feature(&KEY, &Pose::new(p.x, p.y, p.z, p.theta), F_PX);
+    let reference = reference();
+    let (mut pending, mut seq) = (Vec::<Measurement>::new(), 0u64);
+    let (mut t0_us, mut sum, mut count) = (None, 0.0, 0u64);
+    let ticks = ((DURATION_S + 0.5) * 1000.0) as u64;
+    for k in 0..ticks {
+        let now = BASE_US + k * 1000;
+        if k > 0 {
+            robot.step(k as f64 * 1e-3, 1e-3);
+        }
+        if (now - BASE_US).is_multiple_of(CAMERA_PERIOD_US) {
+            seq += 1;
+            pending.push(Measurement {
+                feature: truth(robot.pose()),
+                capture_us: now,
+                arrival_us: now + CAPTURE_LATENCY_US,
+                published_us: now + CAPTURE_LATENCY_US,
+                peak: 1.0,
+                relay: 0,
+                frame_seq: seq,
+            });
+        }
+        let due = pending.iter().position(|m| m.arrival_us <= now);
+        let measurement = due.map(|i| pending.remove(i));
+        let out = core.tick(&TickInput {
+            now_us: now,
+            link_up: true,
+            start: false,
+            stop: false,
+            measurement,
+            robot_state: None,
+        });
+        if let Command::Velocity(v) = out.command {
+            let cmd = VelocityCommand {
+                seq: k,
+                send_time_us: now,
+                twist: Twist {
+                    vx: v[0],
+                    vy: v[1],
+                    vz: v[2],
+                    wz: v[3],
+                },
+                ttl_ms: 1000,
+            };
+            robot.command(&cmd, k as f64 * 1e-3);
+        }
+        // The core starts its reference clock on the tick it enters Running.
+        if out.state == vservo_daemon::State::Running {
+            t0_us.get_or_insert(now);
+        }
+        if let Some(t0) = t0_us {
+            let t = (now - t0) as f64 * 1e-6;
+            if (1.0..=DURATION_S).contains(&t) {
+                let e = truth(robot.pose()).xi_xy() - reference.evaluate(t).xi.xi_xy();
+                sum += e.norm_squared();
+                count += 1;
+            }
+        }
+    }
+    assert!(count > 8000, "the loop never ran ({count} samples)");
+    (sum / count as f64).sqrt()
+}
+
+#[test]
+fn lag_preview_tracks_the_spiral_far_better_than_feedback_only() {
+    let feedback = run("mode = \"paper\"\nfeedforward = false");
+    let paper = run("mode = \"paper\"");
+    let fast = run("mode = \"preview\"\nresponse-lag-s = 0.0\nlink-latency-s = 0.0");
+    let preview = run("mode = \"preview\"\nresponse-lag-s = 0.05\nlink-latency-s = 0.0");
+    let ratio = |x: f64| x / feedback;
+    println!(
+        "RMS ξxy error: feedback only {feedback:.3} px; relative to it: paper {:.4}, \
+         fast control thread {:.4}, lag preview {:.4}",
+        ratio(paper),
+        ratio(fast),
+        ratio(preview)
+    );
+    assert!(
+        feedback > 1.0,
+        "feedback-only error {feedback} px is implausibly small"
+    );
+    assert!(ratio(paper) <= 0.2, "paper mode ratio {}", ratio(paper));
+    assert!(ratio(preview) <= 0.03, "preview ratio {}", ratio(preview));
+    assert!(
+        ratio(preview) < ratio(fast) && ratio(fast) < ratio(paper),
+        "expected preview < fast < paper: {} {} {}",
+        ratio(preview),
+        ratio(fast),
+        ratio(paper)
+    );
+}

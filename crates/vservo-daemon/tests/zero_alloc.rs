@@ -1,0 +1,252 @@
+//! The real-time paths allocate nothing after start-up: a counting global allocator (counting
+//! only on the test's own thread) around many control ticks and vision steps.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use sim_robot::render::{Camera, Renderer, Texture};
+use vservo_control::{Feature, geometry};
+use vservo_daemon::Config;
+use vservo_daemon::control::{Command, ControlCore, Measurement, TickInput};
+use vservo_daemon::handoff::Mailbox;
+use vservo_daemon::link::{LinkShared, Outgoing};
+use vservo_daemon::telemetry::TelemetrySink;
+use vservo_daemon::vision::{Frame, ReferenceFrames, VisionStep};
+use vservo_proto::{Pose as WirePose, RobotState, Twist, VelocityCommand};
+use vservo_reference::{Metadata, Reference, Sample};
+
+struct Counting;
+
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+#[expect(unsafe_code, reason = "a GlobalAlloc wrapper must be an unsafe impl")]
+// SAFETY: every call is forwarded unchanged to the system allocator.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: forwarded with the caller's layout.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: forwarded; ptr came from System.alloc with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(Cell::get) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: forwarded unchanged.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Allocations made by `f` on this thread.
+fn allocations(f: impl FnOnce()) -> u64 {
+    let before = ALLOCS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
+    f();
+    COUNTING.with(|c| c.set(false));
+    ALLOCS.load(Ordering::Relaxed) - before
+}
+
+const SIZE: usize = 128;
+const F_PX: f64 = 300.0;
+const KEY: vservo_control::Pose = vservo_control::Pose::new(0.0, 0.0, 0.25, 0.0);
+
+fn pose(t: f64) -> vservo_control::Pose {
+    vservo_control::Pose::new(0.004 * t, -0.002 * t, 0.25 + 0.001 * t, 0.01 * t)
+}
+
+fn wire(p: &vservo_control::Pose) -> WirePose {
+    WirePose {
+        x: p.x(),
+        y: p.y(),
+        z: p.z(),
+        theta: p.theta(),
+    }
+}
+
+fn reference(n: usize) -> Reference {
+    let samples = (0..n)
+        .map(|i| {
+            let t = i as f64 * 0.125;
+            Sample {
+                t,
+                xi: geometry::feature(&KEY, &pose(t), F_PX),
+                dxi: Feature::new(4.8, -2.4, 0.004, -0.01),
+                peak: 1.0,
+                relay: 0,
+                interpolated: false,
+            }
+        })
+        .collect();
+    Reference::new(Metadata::new(SIZE, SIZE, 0.125), samples).unwrap()
+}
+
+fn config(extra: &str) -> Config {
+    Config::parse(
+        &format!(
+            "[reference]\nfile = \"r.csv\"\n[camera]\nsize-px = {SIZE}\n\
+             [depth]\nmethod = \"kalman\"\nestimate-theta0 = true\n{extra}"
+        ),
+        "test",
+    )
+    .unwrap()
+}
+
+#[test]
+fn the_counter_sees_an_allocation() {
+    assert!(allocations(|| drop(std::hint::black_box(vec![1u8; 10]))) >= 1);
+}
+
+#[test]
+fn control_tick_allocates_nothing_after_start_up() {
+    for mode in ["preview", "paper"] {
+        let cfg = config(&format!("[control]\nmode = \"{mode}\"\n"));
+        let mut core = ControlCore::new(&cfg, Arc::new(reference(80))).unwrap();
+        let measurements = Mailbox::<Measurement>::new();
+        let states = Mailbox::<RobotState>::new();
+        let link = LinkShared::default();
+        let telemetry = TelemetrySink::new(1 << 15);
+        let base = 1_000_000_000u64;
+        let mut tick = |k: u64| {
+            let now = base + k * 1000;
+            let t = k as f64 * 1e-3;
+            if k.is_multiple_of(125) {
+                let p = pose(t);
+                measurements.publish(Measurement {
+                    feature: geometry::feature(&KEY, &p, F_PX),
+                    capture_us: now,
+                    arrival_us: now,
+                    published_us: now,
+                    peak: 0.9,
+                    relay: 0,
+                    frame_seq: k,
+                });
+            }
+            if k.is_multiple_of(10) {
+                states.publish(RobotState {
+                    seq: k,
+                    time_us: now,
+                    pose: wire(&pose(t)),
+                    ..RobotState::default()
+                });
+            }
+            let out = core.tick(&TickInput {
+                now_us: now,
+                link_up: true,
+                start: false,
+                stop: false,
+                measurement: measurements.take(),
+                robot_state: states.take(),
+            });
+            if let Command::Velocity(v) = out.command {
+                link.send(Outgoing::Command(VelocityCommand {
+                    seq: k,
+                    send_time_us: now,
+                    twist: Twist {
+                        vx: v[0],
+                        vy: v[1],
+                        vz: v[2],
+                        wz: v[3],
+                    },
+                    ttl_ms: 200,
+                }));
+            }
+            telemetry.push(out.row);
+            // Keep the link queue from filling (the link thread drains it in the daemon).
+            while link.outgoing.pop().is_some() {}
+        };
+        for k in 0..1000 {
+            tick(k);
+        }
+        let n = allocations(|| {
+            for k in 1000..11_000 {
+                tick(k);
+            }
+        });
+        assert_eq!(n, 0, "{mode}: {n} allocations in 10 000 control ticks");
+        assert!(core.z0_m() > 0.0 && telemetry.dropped() == 0);
+    }
+}
+
+#[test]
+fn vision_step_allocates_nothing_after_start_up() {
+    let n_ref = 24;
+    let camera = Camera {
+        width: SIZE,
+        height: SIZE,
+        focal_px: F_PX,
+        supersample: 1,
+        noise_sigma: 1.0,
+    };
+    let mut renderer = Renderer::new(camera, Texture::procedural(7), 1);
+    let mut images = Vec::new();
+    for i in 0..n_ref {
+        let mut px = vec![0u8; SIZE * SIZE];
+        renderer.render(&wire(&pose(i as f64 * 0.125)), &mut px);
+        images.push(px);
+    }
+    let frames = ReferenceFrames::new(SIZE, images).unwrap();
+    let cfg = config("");
+    let mut step = VisionStep::new(&cfg, Arc::new(reference(n_ref)), Some(frames)).unwrap();
+    // Camera frames a little off the reference poses, at times between reference frames.
+    let camera_frames: Vec<(f64, Frame)> = (0..20)
+        .map(|i| {
+            let t = 0.06 + i as f64 * 0.125;
+            let mut p = pose(t);
+            p.0[0] += 0.0005;
+            let mut px = vec![0u8; SIZE * SIZE];
+            renderer.render(&wire(&p), &mut px);
+            let frame = Frame {
+                seq: i,
+                capture_us: 1,
+                arrival_us: 1,
+                width: SIZE,
+                height: SIZE,
+                pixels: px,
+            };
+            (t, frame)
+        })
+        .collect();
+    // Warm-up on the first frame (plans nothing new, but touches every path once).
+    step.process(&camera_frames[0].1, camera_frames[0].0)
+        .unwrap();
+    let mut results = Vec::with_capacity(camera_frames.len());
+    let n = allocations(|| {
+        for (t, f) in &camera_frames[1..] {
+            let m = step.process(f, *t).unwrap();
+            step.prepare(t + 0.125).unwrap();
+            results.push(m);
+        }
+    });
+    assert_eq!(
+        n,
+        0,
+        "{n} allocations in {} vision steps",
+        camera_frames.len() - 1
+    );
+    // And the steps measured something sensible: relays were used and ξ is right.
+    assert!(results.iter().any(|m| m.relay > 0));
+    for ((t, _), m) in camera_frames[1..].iter().zip(&results) {
+        let mut p = pose(*t);
+        p.0[0] += 0.0005;
+        let truth = geometry::feature(&KEY, &p, F_PX);
+        let d = (m.feature.xi_xy() - truth.xi_xy()).norm();
+        assert!(
+            d < 0.2,
+            "t = {t}: ξ off by {d} px ({:?} vs {truth:?})",
+            m.feature
+        );
+    }
+}

@@ -1,0 +1,559 @@
+//! The extraction itself: key frame, relay images and composition (paper §3.2, §3.3).
+
+use vservo_control::{Feature, unwrap_near};
+use vservo_vision::{ImageView, Registrar, Registration};
+
+use crate::ReferenceError;
+use crate::file::{Metadata, Reference, Sample};
+use crate::smooth::{self, Filter};
+use crate::source::{FrameSource, GrayFrame};
+
+/// Default relay threshold on the POC peak (paper §3.3). Measured on the bank
+/// (`examples/sweep.rs`): the peak-only rule fails on the long video at 0.05 (a wrong match
+/// accepted, 598 px) and works from 0.1 to 0.7 (max errors 0.010-0.053 px); 0.3 keeps a 3x
+/// margin over the failure and few relays (1 on the spiral, 4 on the long video).
+pub const DEFAULT_RELAY_THRESHOLD: f64 = 0.3;
+/// Default floor on the POC peak below which a frame is unregistrable: wrong matches on the
+/// bank peak near 0.05, neighbouring frames at 0.66 or more.
+pub const DEFAULT_PEAK_FLOOR: f64 = 0.1;
+/// Default minimum predicted overlap with the key/relay before a relay is forced.
+pub const DEFAULT_MIN_OVERLAP: f64 = 0.0;
+
+/// Settings of an extraction. Every field states its default ([`ExtractConfig::new`]).
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub struct ExtractConfig {
+    /// Registration size N: frames are centre-cropped to N x N pixels (default 256, §6).
+    pub size: usize,
+    /// Frame period in seconds (default 0.125, the paper's 125 ms).
+    pub period_s: f64,
+    /// Relay rule 1 (paper §3.3): when the POC peak against the current key/relay falls below
+    /// this, the previous good frame becomes the relay. Default [`DEFAULT_RELAY_THRESHOLD`].
+    pub relay_threshold: f64,
+    /// A frame whose peak stays below this even against the previous frame cannot be
+    /// registered (default [`DEFAULT_PEAK_FLOOR`]).
+    pub peak_floor: f64,
+    /// Relay rule 2 (beyond the paper): switch to a relay when the view's predicted overlap
+    /// with the key/relay image, computed from ξ, falls below this fraction (0..1; default
+    /// [`DEFAULT_MIN_OVERLAP`], i.e. off).
+    pub min_overlap: f64,
+    /// Relay rule 3 (beyond the paper): when ξ jumps away from its linear prediction from the
+    /// two previous frames by more than this many pixels (any image corner), the frame is
+    /// re-registered against the previous frame as a relay (default 8 px).
+    pub max_jump_px: f64,
+    /// Derivative filter (default the paper's 10-point moving average, §6.1).
+    pub filter: Filter,
+    /// Camera focal length in pixels, stored as metadata when known (default none).
+    pub focal_px: Option<f64>,
+    /// Interpolate unregistrable frames and mark them instead of failing (default false).
+    pub skip_bad: bool,
+    /// Registration settings; their size is overwritten by `size`.
+    pub registration: vservo_vision::Config,
+}
+
+impl ExtractConfig {
+    /// The defaults for N x N registration.
+    #[must_use]
+    pub fn new(size: usize) -> Self {
+        Self {
+            size,
+            period_s: 0.125,
+            relay_threshold: DEFAULT_RELAY_THRESHOLD,
+            peak_floor: DEFAULT_PEAK_FLOOR,
+            min_overlap: DEFAULT_MIN_OVERLAP,
+            max_jump_px: 8.0,
+            filter: Filter::paper(),
+            focal_px: None,
+            skip_bad: false,
+            registration: vservo_vision::Config::new(size, size),
+        }
+    }
+
+    /// The naive chain (for comparison): every frame is registered against its predecessor
+    /// and composed, i.e. a relay at every frame.
+    #[must_use]
+    pub fn naive_chain(mut self) -> Self {
+        self.relay_threshold = f64::INFINITY;
+        self.max_jump_px = f64::INFINITY;
+        self.min_overlap = 0.0;
+        self
+    }
+
+    fn validate(&self) -> Result<(), ReferenceError> {
+        let bad =
+            |what: &'static str, value: String| Err(ReferenceError::BadConfig { what, value });
+        if !(self.period_s.is_finite() && self.period_s > 0.0) {
+            return bad("period_s", self.period_s.to_string());
+        }
+        if self.peak_floor.is_nan() || self.relay_threshold.is_nan() {
+            return bad("relay_threshold/peak_floor", "NaN".into());
+        }
+        if self.max_jump_px.is_nan() || self.max_jump_px <= 0.0 {
+            return bad("max_jump_px", self.max_jump_px.to_string());
+        }
+        if !(0.0..=1.0).contains(&self.min_overlap) {
+            return bad("min_overlap", self.min_overlap.to_string());
+        }
+        self.filter
+            .validate()
+            .map_err(|e| ReferenceError::BadConfig {
+                what: "filter",
+                value: e,
+            })
+    }
+}
+
+impl Default for ExtractConfig {
+    /// 256 x 256, the paper's size.
+    fn default() -> Self {
+        Self::new(256)
+    }
+}
+
+/// Why a frame became a relay (for reports and plots).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum RelayReason {
+    /// The peak fell below [`ExtractConfig::relay_threshold`] (paper §3.3).
+    LowPeak,
+    /// The predicted overlap fell below [`ExtractConfig::min_overlap`].
+    LowOverlap,
+    /// ξ jumped from its prediction by more than [`ExtractConfig::max_jump_px`].
+    Jump,
+}
+
+/// A relay switch: frame `relay` became the reference image for frame `at`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelaySwitch {
+    /// The frame that was being registered.
+    pub at: usize,
+    /// The frame that became the relay.
+    pub relay: usize,
+    /// Why.
+    pub reason: RelayReason,
+}
+
+/// The result of an extraction: the reference plus what a report or plot needs.
+#[derive(Debug, Clone)]
+pub struct Extraction {
+    /// The reference trajectory (what is saved).
+    pub reference: Reference,
+    /// The raw finite-difference derivative the filter was applied to (Fig. 11).
+    pub raw_dxi: Vec<Feature>,
+    /// Every relay switch, in order.
+    pub relays: Vec<RelaySwitch>,
+    /// Registrations performed (≥ frames − 1; more when relays were tried).
+    pub registrations: usize,
+}
+
+/// Streaming extractor: feed frames in order with [`Extractor::push`], then
+/// [`Extractor::finish`]. Holds two frame buffers (the previous good frame and the crop of the
+/// current one) and one [`Registrar`]; per frame it allocates only the output sample.
+pub struct Extractor {
+    cfg: ExtractConfig,
+    reg: Registrar,
+    /// Crop of the previous good frame (candidate relay).
+    prev: Vec<u8>,
+    prev_index: Option<usize>,
+    /// Crop of the current frame.
+    cur: Vec<u8>,
+    /// Frame index of the current key/relay and ξ of that frame.
+    anchor: usize,
+    anchor_xi: Feature,
+    xi: Vec<Feature>,
+    peak: Vec<f64>,
+    relay_of: Vec<usize>,
+    bad: Vec<bool>,
+    relays: Vec<RelaySwitch>,
+    registrations: usize,
+    frame_size: Option<(usize, usize)>,
+}
+
+impl std::fmt::Debug for Extractor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Extractor")
+            .field("cfg", &self.cfg)
+            .field("frames", &self.xi.len())
+            .field("anchor", &self.anchor)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Extractor {
+    /// Plans the registration for `cfg.size`.
+    ///
+    /// # Errors
+    /// [`ReferenceError::BadConfig`] for inconsistent settings, [`ReferenceError::Vision`]
+    /// (index 0) when the registration cannot be planned (e.g. size below 32).
+    pub fn new(cfg: ExtractConfig) -> Result<Self, ReferenceError> {
+        cfg.validate()?;
+        let mut rc = cfg.registration.clone();
+        rc.width = cfg.size;
+        rc.height = cfg.size;
+        let reg = Registrar::new(rc).map_err(|source| ReferenceError::Vision {
+            path: Default::default(),
+            index: 0,
+            source,
+        })?;
+        let n = cfg.size * cfg.size;
+        Ok(Self {
+            cfg,
+            reg,
+            prev: vec![0; n],
+            prev_index: None,
+            cur: vec![0; n],
+            anchor: 0,
+            anchor_xi: Feature::KEY,
+            xi: Vec::new(),
+            peak: Vec::new(),
+            relay_of: Vec::new(),
+            bad: Vec::new(),
+            relays: Vec::new(),
+            registrations: 0,
+            frame_size: None,
+        })
+    }
+
+    /// Frames pushed so far.
+    #[must_use]
+    pub fn frames(&self) -> usize {
+        self.xi.len()
+    }
+
+    /// The settings.
+    #[must_use]
+    pub fn config(&self) -> &ExtractConfig {
+        &self.cfg
+    }
+
+    /// Registers the next frame (any size ≥ N x N, the same for every frame; it is
+    /// centre-cropped) and returns its ξ relative to the key frame. Frame 0 becomes the key.
+    ///
+    /// # Errors
+    /// [`ReferenceError::FrameSizeMismatch`], [`ReferenceError::FrameTooSmall`] (path empty:
+    /// the caller knows the file), [`ReferenceError::Unregistrable`] without `skip_bad`,
+    /// [`ReferenceError::Vision`] for a textureless frame. After an error the extractor should
+    /// be dropped.
+    pub fn push(&mut self, frame: &ImageView<'_>) -> Result<Feature, ReferenceError> {
+        let index = self.xi.len();
+        let (w, h) = (frame.width(), frame.height());
+        match self.frame_size {
+            None => self.frame_size = Some((w, h)),
+            Some((ew, eh)) if (ew, eh) != (w, h) => {
+                return Err(ReferenceError::FrameSizeMismatch {
+                    path: Default::default(),
+                    index,
+                    width: w,
+                    height: h,
+                    expected_width: ew,
+                    expected_height: eh,
+                });
+            }
+            Some(_) => {}
+        }
+        let n = self.cfg.size;
+        if w < n || h < n {
+            return Err(ReferenceError::FrameTooSmall {
+                path: Default::default(),
+                index,
+                width: w,
+                height: h,
+                size: n,
+            });
+        }
+        let vision = |source| ReferenceError::Vision {
+            path: Default::default(),
+            index,
+            source,
+        };
+        let crop = frame.centre_crop(n, n).map_err(vision)?;
+        for r in 0..n {
+            self.cur[r * n..(r + 1) * n].copy_from_slice(crop.row(r));
+        }
+        if index == 0 {
+            let view = ImageView::new(n, n, &self.cur).map_err(vision)?;
+            self.reg.set_key(&view).map_err(vision)?;
+            std::mem::swap(&mut self.prev, &mut self.cur);
+            self.prev_index = Some(0);
+            self.record(Feature::KEY, 1.0, 0, false);
+            return Ok(Feature::KEY);
+        }
+
+        let first = self.register_cur(index)?;
+        let mut chosen = (self.compose(first), first.peak);
+        let mut reason = None;
+        if first.peak < self.cfg.relay_threshold {
+            reason = Some(RelayReason::LowPeak);
+        } else if self.cfg.min_overlap > 0.0 && overlap(&first.feature, n) < self.cfg.min_overlap {
+            reason = Some(RelayReason::LowOverlap);
+        } else if self.jump_px(&chosen.0) > self.cfg.max_jump_px {
+            reason = Some(RelayReason::Jump);
+        }
+        if let Some(reason) = reason {
+            let prev = self.prev_index.unwrap_or(0);
+            if prev != self.anchor {
+                // The previous good frame becomes the relay (§3.3); its ξ is already known.
+                let view = ImageView::new(n, n, &self.prev).map_err(vision)?;
+                self.reg.set_key(&view).map_err(vision)?;
+                let relay_xi = self.xi[prev];
+                self.relays.push(RelaySwitch {
+                    at: index,
+                    relay: prev,
+                    reason,
+                });
+                self.anchor = prev;
+                self.anchor_xi = relay_xi;
+                let second = self.register_cur(index)?;
+                chosen = (self.compose(second), second.peak);
+            }
+        }
+        let (xi, peak) = chosen;
+        if peak < self.cfg.peak_floor {
+            if !self.cfg.skip_bad {
+                return Err(ReferenceError::Unregistrable {
+                    path: Default::default(),
+                    index,
+                    peak,
+                    floor: self.cfg.peak_floor,
+                    relay: self.anchor,
+                });
+            }
+            // Filled in by `finish`; the previous good frame stays the relay candidate.
+            let last = self.xi[index - 1];
+            self.record(last, 0.0, self.anchor, true);
+            return Ok(last);
+        }
+        std::mem::swap(&mut self.prev, &mut self.cur);
+        self.prev_index = Some(index);
+        self.record(xi, peak, self.anchor, false);
+        Ok(xi)
+    }
+
+    fn register_cur(&mut self, index: usize) -> Result<Registration, ReferenceError> {
+        let n = self.cfg.size;
+        let view = ImageView::new(n, n, &self.cur).map_err(|source| ReferenceError::Vision {
+            path: Default::default(),
+            index,
+            source,
+        })?;
+        self.registrations += 1;
+        self.reg
+            .register(&view)
+            .map_err(|source| ReferenceError::Vision {
+                path: Default::default(),
+                index,
+                source,
+            })
+    }
+
+    /// key←anchor ∘ anchor←current (DESIGN.md §1), θ unwrapped near the last frame's.
+    fn compose(&self, r: Registration) -> Feature {
+        let f = r.feature;
+        let rel = Feature::new(f.xi_x, f.xi_y, f.inv_kappa, f.theta);
+        let mut xi = self.anchor_xi.compose(&rel);
+        let near = self.xi.last().map_or(0.0, Feature::theta);
+        xi.0[3] = unwrap_near(xi.0[3], near);
+        xi
+    }
+
+    /// Largest displacement (px, over the image corners) between `xi` and its linear
+    /// prediction from the two previous good frames.
+    fn jump_px(&self, xi: &Feature) -> f64 {
+        let mut good = (0..self.xi.len()).rev().filter(|&i| !self.bad[i]);
+        let (Some(g0), Some(g1)) = (good.next(), good.next()) else {
+            return 0.0;
+        };
+        let (a, b) = (self.xi[g0], self.xi[g1]);
+        let s = (self.xi.len() - g0) as f64 / (g0 - g1) as f64;
+        let pred = Feature(a.0 + (a.0 - b.0) * s);
+        corner_distance(&pred, xi, self.cfg.size)
+    }
+
+    fn record(&mut self, xi: Feature, peak: f64, relay: usize, bad: bool) {
+        self.xi.push(xi);
+        self.peak.push(peak);
+        self.relay_of.push(relay);
+        self.bad.push(bad);
+    }
+
+    /// Interpolates marked frames, differentiates and smooths (§6.1) and builds the reference.
+    ///
+    /// # Errors
+    /// [`ReferenceError::NoFrames`] (path empty) without frames,
+    /// [`ReferenceError::TrailingBadFrames`] when the last frames are unregistrable.
+    pub fn finish(mut self, source: Option<String>) -> Result<Extraction, ReferenceError> {
+        let n = self.xi.len();
+        if n == 0 {
+            return Err(ReferenceError::NoFrames {
+                path: Default::default(),
+            });
+        }
+        // Linear interpolation over runs of bad frames, between the good frames around them.
+        let mut i = 0;
+        while i < n {
+            if !self.bad[i] {
+                i += 1;
+                continue;
+            }
+            let start = i;
+            while i < n && self.bad[i] {
+                i += 1;
+            }
+            if i == n {
+                return Err(ReferenceError::TrailingBadFrames {
+                    first: start,
+                    last: n - 1,
+                });
+            }
+            let (a, b) = (self.xi[start - 1], self.xi[i]);
+            let span = (i - (start - 1)) as f64;
+            for j in start..i {
+                let w = (j - (start - 1)) as f64 / span;
+                self.xi[j] = Feature(a.0 + (b.0 - a.0) * w);
+            }
+        }
+        let t: Vec<f64> = (0..n).map(|i| i as f64 * self.cfg.period_s).collect();
+        let mut raw = vec![Feature::new(0.0, 0.0, 0.0, 0.0); n];
+        let mut smoothed = raw.clone();
+        for c in 0..4 {
+            let x: Vec<f64> = self.xi.iter().map(|f| f.0[c]).collect();
+            let d = smooth::raw_derivative(self.cfg.filter, &t, &x);
+            let s = smooth::smooth(self.cfg.filter, &d);
+            for k in 0..n {
+                raw[k].0[c] = d[k];
+                smoothed[k].0[c] = s[k];
+            }
+        }
+        let samples = (0..n)
+            .map(|k| Sample {
+                t: t[k],
+                xi: self.xi[k],
+                dxi: smoothed[k],
+                peak: self.peak[k],
+                relay: self.relay_of[k],
+                interpolated: self.bad[k],
+            })
+            .collect();
+        let mut meta = Metadata::new(self.cfg.size, self.cfg.size, self.cfg.period_s);
+        meta.focal_px = self.cfg.focal_px;
+        meta.filter = self.cfg.filter;
+        meta.source = source;
+        meta.extra.push((
+            "relay_threshold".into(),
+            self.cfg.relay_threshold.to_string(),
+        ));
+        meta.extra
+            .push(("peak_floor".into(), self.cfg.peak_floor.to_string()));
+        meta.extra
+            .push(("min_overlap".into(), self.cfg.min_overlap.to_string()));
+        meta.extra
+            .push(("max_jump_px".into(), self.cfg.max_jump_px.to_string()));
+        let relay_list: Vec<String> = self.relays.iter().map(|r| r.relay.to_string()).collect();
+        meta.extra
+            .push(("relay_frames".into(), relay_list.join(",")));
+        let reference = Reference::new(meta, samples)?;
+        Ok(Extraction {
+            reference,
+            raw_dxi: raw,
+            relays: self.relays,
+            registrations: self.registrations,
+        })
+    }
+}
+
+/// Maps a centred pixel of the current view into the key/anchor image: `q = ξxy + (1/κ)R(−θ)p`.
+fn map(xi: &Feature, p: (f64, f64)) -> (f64, f64) {
+    let (s, c) = (-xi.theta()).sin_cos();
+    let k = xi.inv_kappa();
+    (
+        xi.xi_x() + k * (c * p.0 - s * p.1),
+        xi.xi_y() + k * (s * p.0 + c * p.1),
+    )
+}
+
+fn corners(n: usize) -> [(f64, f64); 4] {
+    let h = (n as f64 - 1.0) / 2.0;
+    [(-h, -h), (h, -h), (h, h), (-h, h)]
+}
+
+/// Largest distance between where two features map the image corners.
+fn corner_distance(a: &Feature, b: &Feature, n: usize) -> f64 {
+    corners(n)
+        .iter()
+        .map(|&p| {
+            let (pa, pb) = (map(a, p), map(b, p));
+            (pa.0 - pb.0).hypot(pa.1 - pb.1)
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Fraction of the anchor image covered by the current view, predicted from the relative ξ:
+/// the current image's footprint (a rotated, scaled square) clipped to the anchor's square
+/// (Sutherland-Hodgman), area over the anchor's area.
+#[must_use]
+pub fn overlap(rel: &vservo_vision::Feature, n: usize) -> f64 {
+    let f = Feature::new(rel.xi_x, rel.xi_y, rel.inv_kappa, rel.theta);
+    let mut poly: Vec<(f64, f64)> = corners(n).iter().map(|&p| map(&f, p)).collect();
+    let h = (n as f64 - 1.0) / 2.0;
+    // Clip against x ≥ −h, x ≤ h, y ≥ −h, y ≤ h.
+    let planes: [(f64, f64, f64); 4] =
+        [(1.0, 0.0, h), (-1.0, 0.0, h), (0.0, 1.0, h), (0.0, -1.0, h)];
+    for (a, b, c) in planes {
+        let inside = |p: (f64, f64)| a * p.0 + b * p.1 + c >= 0.0;
+        let mut out = Vec::with_capacity(poly.len() + 4);
+        for i in 0..poly.len() {
+            let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
+            let (dp, dq) = (a * p.0 + b * p.1 + c, a * q.0 + b * q.1 + c);
+            if inside(p) {
+                out.push(p);
+            }
+            if (dp >= 0.0) != (dq >= 0.0) {
+                let s = dp / (dp - dq);
+                out.push((p.0 + s * (q.0 - p.0), p.1 + s * (q.1 - p.1)));
+            }
+        }
+        poly = out;
+        if poly.is_empty() {
+            return 0.0;
+        }
+    }
+    let area: f64 = (0..poly.len())
+        .map(|i| {
+            let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
+            p.0 * q.1 - q.0 * p.1
+        })
+        .sum::<f64>()
+        .abs()
+        / 2.0;
+    area / (2.0 * h).powi(2)
+}
+
+/// Extracts a reference from every frame of `source` (paper §3.2-§3.3, §6.1), calling
+/// `progress(frames_done)` after each frame. The frame period is `cfg.period_s`; callers that
+/// want the video's own rate set it from [`FrameSource::period_s`] first.
+///
+/// # Errors
+/// Every [`ReferenceError`] of [`FrameSource::next_frame`], [`Extractor::push`] and
+/// [`Extractor::finish`], with the frame's file (folder) or the video filled in.
+pub fn extract(
+    source: &mut FrameSource,
+    cfg: ExtractConfig,
+    mut progress: impl FnMut(usize),
+) -> Result<Extraction, ReferenceError> {
+    let mut ex = Extractor::new(cfg)?;
+    let mut frame = GrayFrame::default();
+    while source.next_frame(&mut frame)? {
+        let index = ex.frames();
+        let view = frame.view().map_err(|e| ReferenceError::Vision {
+            path: Default::default(),
+            index,
+            source: e,
+        });
+        let pushed = view.and_then(|v| ex.push(&v));
+        pushed.map_err(|e| e.with_path(source.frame_path(index)))?;
+        progress(ex.frames());
+    }
+    let name = source.path().display().to_string();
+    ex.finish(Some(name))
+        .map_err(|e| e.with_path(source.path()))
+}

@@ -1,0 +1,176 @@
+//! `vservo extract INPUT -o REFERENCE.csv`: the reference trajectory ξ_ref(t) of a teaching
+//! video (paper §3.2, §3.3, §6.1; DESIGN.md §3), with optional figures like Figs. 5, 11, 12.
+
+use std::io::IsTerminal as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use vservo_reference::extract::{DEFAULT_MIN_OVERLAP, DEFAULT_PEAK_FLOOR, DEFAULT_RELAY_THRESHOLD};
+use vservo_reference::source::FOLDER_PERIOD_S;
+use vservo_reference::{ExtractConfig, Extraction, Filter, FrameSource};
+
+use crate::cmd::sim::plot::{self, FIRST, Panel, REFERENCE, Series};
+
+/// Command-line arguments of `vservo extract`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A folder of frames (PNG, JPEG, PGM, BMP, TIFF; sorted by file name), a Y4M file, or any
+    /// video ffmpeg can decode.
+    pub input: PathBuf,
+    /// The reference file to write (CSV, written atomically).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Frame period in seconds (default: the video's own rate; 0.125 for a folder).
+    #[arg(long)]
+    pub period: Option<f64>,
+    /// Registration size N: frames are centre-cropped to N x N (default 256).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Switch to a relay image when the POC peak falls below this (paper §3.3).
+    #[arg(long, default_value_t = DEFAULT_RELAY_THRESHOLD)]
+    pub relay_threshold: f64,
+    /// A frame whose peak stays below this even against the previous frame is unregistrable.
+    #[arg(long, default_value_t = DEFAULT_PEAK_FLOOR)]
+    pub peak_floor: f64,
+    /// Also switch to a relay when the predicted overlap with the key/relay falls below this
+    /// fraction (0 = off).
+    #[arg(long, default_value_t = DEFAULT_MIN_OVERLAP)]
+    pub min_overlap: f64,
+    /// Re-register against the previous frame when ξ jumps from its prediction by more than
+    /// this (px at the image corners).
+    #[arg(long, default_value_t = 8.0)]
+    pub max_jump_px: f64,
+    /// Derivative filter: moving-average:N (the paper's causal one, default N = 10),
+    /// centred:N, savitzky-golay:N:ORDER, none.
+    #[arg(long, default_value_t = Filter::paper())]
+    pub filter: Filter,
+    /// Camera focal length in pixels, stored in the reference's metadata.
+    #[arg(long)]
+    pub focal_px: Option<f64>,
+    /// Interpolate unregistrable frames (marked in the file) instead of failing.
+    #[arg(long)]
+    pub skip_bad: bool,
+    /// Write figures (SVG and PNG) into this folder: xi_ref (Fig. 5) and dxi_ref (Figs. 11/12).
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+/// Runs `vservo extract`.
+///
+/// # Errors
+/// Unreadable or unregistrable input, an unwritable output; nothing is written then.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut source = FrameSource::open(&args.input)?;
+    let mut cfg = ExtractConfig::new(args.size);
+    cfg.period_s = args.period.or(source.period_s()).unwrap_or(FOLDER_PERIOD_S);
+    cfg.relay_threshold = args.relay_threshold;
+    cfg.peak_floor = args.peak_floor;
+    cfg.min_overlap = args.min_overlap;
+    cfg.max_jump_px = args.max_jump_px;
+    cfg.filter = args.filter;
+    cfg.focal_px = args.focal_px;
+    cfg.skip_bad = args.skip_bad;
+
+    let bar = if std::io::stderr().is_terminal() {
+        let bar = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0) as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames {per_sec} {eta}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    let result = vservo_reference::extract(&mut source, cfg, |n| bar.set_position(n as u64));
+    bar.finish_and_clear();
+    let ex = result?;
+
+    let reference = &ex.reference;
+    let bad = reference
+        .samples()
+        .iter()
+        .filter(|s| s.interpolated)
+        .count();
+    if bad > 0 {
+        eprintln!(
+            "vservo: warning: {bad} unregistrable frame(s) interpolated (marked in the file)"
+        );
+    }
+    if let Some(dir) = &args.plot {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        write_plots(dir, &ex)?;
+    }
+    reference.save(&args.output)?;
+    eprintln!(
+        "{}: {} frames, {:.3} s, {} relay(s), filter {}",
+        args.output.display(),
+        reference.len(),
+        reference.duration(),
+        ex.relays.len(),
+        reference.metadata().filter
+    );
+    Ok(())
+}
+
+const NAMES: [(&str, &str, &str); 4] = [
+    ("ξx", "ξx [px]", "dξx/dt [px/s]"),
+    ("ξy", "ξy [px]", "dξy/dt [px/s]"),
+    ("1/κ", "1/κ", "d(1/κ)/dt [1/s]"),
+    ("θ", "θ [rad]", "dθ/dt [rad/s]"),
+];
+
+/// Fig. 5 (ξ_ref per component) and Figs. 11/12 (raw and smoothed dξ_ref/dt).
+fn write_plots(dir: &Path, ex: &Extraction) -> anyhow::Result<()> {
+    let s = ex.reference.samples();
+    let t: Vec<f64> = s.iter().map(|p| p.t).collect();
+    let col = |f: &dyn Fn(usize) -> f64| -> Vec<f64> { (0..s.len()).map(f).collect() };
+    let xi: Vec<Vec<f64>> = (0..4).map(|c| col(&|k| s[k].xi.0[c])).collect();
+    let raw: Vec<Vec<f64>> = (0..4).map(|c| col(&|k| ex.raw_dxi[k].0[c])).collect();
+    let smooth: Vec<Vec<f64>> = (0..4).map(|c| col(&|k| s[k].dxi.0[c])).collect();
+    let panels: Vec<Panel<'_>> = (0..4)
+        .map(|c| Panel {
+            title: format!("{} reference", NAMES[c].0),
+            y_label: NAMES[c].1,
+            series: vec![Series {
+                label: NAMES[c].0,
+                values: &xi[c],
+                color: REFERENCE,
+                dashed: false,
+            }],
+        })
+        .collect();
+    plot::write(
+        &dir.join("xi_ref"),
+        "Feature reference ξ_ref(t) (Fig. 5)",
+        &t,
+        &panels,
+    )?;
+    let filter = ex.reference.metadata().filter.to_string();
+    let panels: Vec<Panel<'_>> = (0..4)
+        .map(|c| Panel {
+            title: format!("d{}/dt", NAMES[c].0),
+            y_label: NAMES[c].2,
+            series: vec![
+                Series {
+                    label: "raw (Fig. 11)",
+                    values: &raw[c],
+                    color: REFERENCE,
+                    dashed: true,
+                },
+                Series {
+                    label: &filter,
+                    values: &smooth[c],
+                    color: FIRST,
+                    dashed: false,
+                },
+            ],
+        })
+        .collect();
+    plot::write(
+        &dir.join("dxi_ref"),
+        "Time derivative of the reference, raw and smoothed (Figs. 11, 12)",
+        &t,
+        &panels,
+    )
+}

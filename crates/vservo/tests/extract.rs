@@ -1,0 +1,307 @@
+//! Issue 4 through the real `vservo extract` binary: inputs (folder, Y4M, MP4 via ffmpeg),
+//! figures, and bad input (one-line error naming the file/frame, non-zero exit, no output).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use vservo_reference::Reference;
+
+fn bank() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let p =
+        std::env::var_os("VSERVO_BANK").map_or_else(|| root.join("../shared/bank"), PathBuf::from);
+    assert!(
+        p.join("videos/spiral/truth.csv").is_file(),
+        "test bank not found at {} (set VSERVO_BANK to the folder holding videos/spiral/truth.csv)",
+        p.display()
+    );
+    p
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("vservo-extract-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn vservo(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .arg("extract")
+        .args(args)
+        .output()
+        .expect("run vservo")
+}
+
+fn extract(input: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut a: Vec<&std::ffi::OsStr> = vec![input.as_os_str(), "-o".as_ref(), out.as_os_str()];
+    a.extend(extra.iter().map(|s| std::ffi::OsStr::new(*s)));
+    vservo(&a)
+}
+
+fn truth(video: &Path) -> Vec<[f64; 4]> {
+    let text = std::fs::read_to_string(video.join("truth.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            [v[6], v[7], v[8], v[9]]
+        })
+        .collect()
+}
+
+/// (max |e_xy| px, max |e_scale| %, max |e_theta| deg).
+fn max_errors(r: &Reference, truth: &[[f64; 4]]) -> (f64, f64, f64) {
+    assert_eq!(r.len(), truth.len());
+    r.samples()
+        .iter()
+        .zip(truth)
+        .fold((0.0f64, 0.0f64, 0.0f64), |m, (s, t)| {
+            let x = &s.xi.0;
+            (
+                m.0.max((x[0] - t[0]).hypot(x[1] - t[1])),
+                m.1.max(((x[2] / t[2] - 1.0) * 100.0).abs()),
+                m.2.max((x[3] - t[3]).to_degrees().abs()),
+            )
+        })
+}
+
+fn require_ffmpeg() {
+    let ok = Command::new("ffmpeg")
+        .arg("-version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        ok,
+        "ffmpeg is not installed: this test needs it (apt-get install -y ffmpeg)"
+    );
+}
+
+/// A Y4M (C420jpeg or Cmono) of the first `n` frames of `dir`.
+fn write_y4m(dir: &Path, n: usize, mono: bool, out: &Path) {
+    let mut bytes = Vec::new();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        .collect();
+    files.sort();
+    for (i, f) in files.iter().take(n).enumerate() {
+        let img = image::open(f).unwrap().into_luma8();
+        let (w, h) = img.dimensions();
+        if i == 0 {
+            let c = if mono { "mono" } else { "420jpeg" };
+            bytes.extend_from_slice(format!("YUV4MPEG2 W{w} H{h} F8:1 Ip A1:1 C{c}\n").as_bytes());
+        }
+        bytes.extend_from_slice(b"FRAME\n");
+        bytes.extend_from_slice(img.as_raw());
+        if !mono {
+            bytes.extend(std::iter::repeat_n(
+                128u8,
+                2 * (w as usize / 2) * (h as usize / 2),
+            ));
+        }
+    }
+    std::fs::write(out, bytes).unwrap();
+}
+
+/// Names of files in `dir` (to check that no temporary or partial output is left).
+fn listing(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn extract_folder_and_y4m_agree_and_write_the_reference_and_figures() {
+    let spiral = bank().join("videos/spiral");
+    let d = tmp("folder");
+    let out = d.join("ref.csv");
+    let o = extract(
+        &spiral,
+        &out,
+        &[
+            "--plot",
+            d.join("plots").to_str().unwrap(),
+            "--focal-px",
+            "300",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = Reference::load(&out).unwrap();
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.lines().any(|l| l == vservo_reference::HEADER));
+    assert_eq!(r.metadata().focal_px, Some(300.0));
+    assert!((r.metadata().period_s - 0.125).abs() < 1e-12);
+    let (exy, es, et) = max_errors(&r, &truth(&spiral));
+    assert!(exy < 0.5 && es < 0.3 && et < 0.3, "{exy} {es} {et}");
+    for f in ["xi_ref.svg", "xi_ref.png", "dxi_ref.svg", "dxi_ref.png"] {
+        let len = std::fs::metadata(d.join("plots").join(f))
+            .map(|m| m.len())
+            .unwrap_or(0);
+        assert!(len > 1000, "figure {f} missing or empty");
+    }
+    // The same frames as Y4M (4:2:0 and mono): the Y plane is all that is read, so ξ is the same.
+    for mono in [false, true] {
+        let y4m = d.join(if mono { "mono.y4m" } else { "c420.y4m" });
+        write_y4m(&spiral, 20, mono, &y4m);
+        let out2 = d.join("ref_y4m.csv");
+        let o = extract(&y4m, &out2, &["--filter", "savitzky-golay:11:2"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r2 = Reference::load(&out2).unwrap();
+        assert_eq!(r2.len(), 20);
+        assert!(
+            (r2.metadata().period_s - 0.125).abs() < 1e-12,
+            "period from F8:1"
+        );
+        for (a, b) in r2.samples().iter().zip(r.samples()) {
+            assert_eq!(a.xi, b.xi);
+        }
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn extract_from_lossy_mp4_meets_the_spiral_bound() {
+    require_ffmpeg();
+    let spiral = bank().join("videos/spiral");
+    let d = tmp("mp4");
+    let mp4 = d.join("spiral.mp4");
+    let o = Command::new("ffmpeg")
+        .args(["-v", "error", "-y", "-framerate", "8", "-i"])
+        .arg(spiral.join("frame_%04d.png"))
+        .args(["-c:v", "libx264", "-crf", "18", "-pix_fmt", "yuv420p"])
+        .arg(&mp4)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "ffmpeg: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let out = d.join("ref.csv");
+    let o = extract(&mp4, &out, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = Reference::load(&out).unwrap();
+    assert!(
+        (r.metadata().period_s - 0.125).abs() < 1e-9,
+        "rate from ffprobe"
+    );
+    let (exy, es, et) = max_errors(&r, &truth(&spiral));
+    println!(
+        "spiral from MP4 (libx264 crf 18): max |e_xy| {exy:.3} px, |e_scale| {es:.3} %, |e_theta| {et:.3} deg"
+    );
+    assert!(exy < 0.5 && es < 0.3 && et < 0.3, "{exy} {es} {et}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// Runs a bad input: non-zero exit, one stderr line containing `needle`, no output file and
+/// nothing left in the output folder.
+fn assert_rejected(input: &Path, needle: &str) {
+    let d = tmp("out");
+    let out = d.join("ref.csv");
+    let o = extract(input, &out, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "accepted {}", input.display());
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+    assert!(err.contains(needle), "`{err}` does not name `{needle}`");
+    assert!(listing(&d).is_empty(), "left {:?}", listing(&d));
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn extract_rejects_bad_input_with_one_line_and_no_output() {
+    let spiral = bank().join("videos/spiral");
+    let d = tmp("bad");
+    // Empty folder.
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert_rejected(&empty, "no frame found");
+    // Unreadable frame: the third file is not an image.
+    let unreadable = d.join("unreadable");
+    std::fs::create_dir_all(&unreadable).unwrap();
+    for i in 0..4 {
+        std::fs::copy(
+            spiral.join(format!("frame_{i:04}.png")),
+            unreadable.join(format!("f{i}.png")),
+        )
+        .unwrap();
+    }
+    std::fs::write(unreadable.join("f2.png"), b"not a png").unwrap();
+    assert_rejected(&unreadable, "f2.png: frame 2");
+    // Mismatched frame: frame 3 has another size.
+    let mismatched = d.join("mismatched");
+    std::fs::create_dir_all(&mismatched).unwrap();
+    for i in 0..4 {
+        std::fs::copy(
+            spiral.join(format!("frame_{i:04}.png")),
+            mismatched.join(format!("f{i}.png")),
+        )
+        .unwrap();
+    }
+    image::GrayImage::from_fn(300, 280, |x, y| {
+        image::Luma([((x * 7 + y * 13) % 251) as u8])
+    })
+    .save(mismatched.join("f3.png"))
+    .unwrap();
+    assert_rejected(
+        &mismatched,
+        "f3.png: frame 3 is 300x280 but frame 0 is 256x256",
+    );
+    // Truncated Y4M: cut in the middle of frame 4.
+    let y4m = d.join("cut.y4m");
+    write_y4m(&spiral, 6, false, &y4m);
+    let bytes = std::fs::read(&y4m).unwrap();
+    let header = bytes.iter().position(|&b| b == b'\n').unwrap() + 1;
+    let frame = 6 + 256 * 256 * 3 / 2;
+    std::fs::write(&y4m, &bytes[..header + 4 * frame + 1000]).unwrap();
+    assert_rejected(&y4m, "cut.y4m: frame 4 is truncated");
+    // A file ffmpeg rejects.
+    require_ffmpeg();
+    let junk = d.join("junk.mp4");
+    std::fs::write(&junk, vec![0x5au8; 5000]).unwrap();
+    assert_rejected(&junk, "junk.mp4: ffmpeg failed");
+    // A missing input.
+    assert_rejected(&d.join("missing.mp4"), "missing.mp4");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn extract_unregistrable_frame_fails_with_its_index_or_is_interpolated_with_skip_bad() {
+    let spiral = bank().join("videos/spiral");
+    let d = tmp("unreg");
+    let frames = d.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    for i in 0..12 {
+        std::fs::copy(
+            spiral.join(format!("frame_{i:04}.png")),
+            frames.join(format!("f{i:02}.png")),
+        )
+        .unwrap();
+    }
+    // Frame 6 shows another texture entirely (a different pattern): no peak against anything.
+    let mut s = 99u32;
+    image::GrayImage::from_fn(256, 256, |_, _| {
+        s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+        image::Luma([(s >> 24) as u8])
+    })
+    .save(frames.join("f06.png"))
+    .unwrap();
+    assert_rejected(&frames, "f06.png: frame 6: cannot be registered");
+    let out = d.join("ref.csv");
+    let o = extract(&frames, &out, &["--skip-bad"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = Reference::load(&out).unwrap();
+    let s = r.samples();
+    assert!(s[6].interpolated && s.iter().filter(|s| s.interpolated).count() == 1);
+    // Interpolated halfway between its neighbours, not a jump.
+    let mid = (s[5].xi.0 + s[7].xi.0) / 2.0;
+    assert!((s[6].xi.0 - mid).norm() < 1e-9);
+    let (exy, _, _) = max_errors(&r, &truth(&spiral)[..12]);
+    assert!(exy < 1.0, "{exy}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
