@@ -148,3 +148,103 @@ fn bench_json_reports_the_three_stages() {
     );
     assert!(fft > 0.0 && poc > fft && reg > poc, "{v}");
 }
+
+/// A telemetry CSV in the daemon's own format: the reference moves, the measurement lags.
+fn telemetry(rows: usize) -> String {
+    let header = vservo_daemon::telemetry::HEADER;
+    let mut out = format!("{header}\n");
+    for i in 0..rows {
+        let t = i as f64 * 0.001;
+        let value = |name: &str| -> String {
+            match name {
+                "t_us" => format!("{}", 1_000_000 + i * 1000),
+                "state" => if i < 10 { "Idle" } else { "Running" }.into(),
+                "capture_us" => {
+                    if i < 5 {
+                        "0".into()
+                    } else {
+                        format!("{}", 1_000_000 + i * 1000 - 30_000)
+                    }
+                }
+                "xi_ref_x" => format!("{}", 10.0 * t),
+                "xi_c_x" => format!("{}", 10.0 * (t - 0.03)),
+                "xi_ref_inv_kappa" | "xi_c_inv_kappa" => "1".into(),
+                "relay" | "latency_us" | "processing_us" => "0".into(),
+                "sent" => "true".into(),
+                _ => "0.5".into(),
+            }
+        };
+        let row: Vec<String> = header.split(',').map(value).collect();
+        out.push_str(&row.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+#[test]
+fn plot_draws_tracking_and_velocity_figures_from_telemetry() {
+    let dir = temp_dir("plot");
+    let csv = dir.join("telemetry.csv");
+    std::fs::write(&csv, telemetry(200)).unwrap();
+    let out_dir = dir.join("figs");
+    let out = vservo(&[
+        "plot",
+        csv.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("195 ticks"),
+        "ticks without a measurement are skipped"
+    );
+    for f in [
+        "tracking.svg",
+        "tracking.png",
+        "velocity.svg",
+        "velocity.png",
+    ] {
+        let len = std::fs::metadata(out_dir.join(f))
+            .map(|m| m.len())
+            .unwrap_or(0);
+        assert!(len > 1000, "{f}: {len} bytes");
+    }
+    let svg = std::fs::read_to_string(out_dir.join("tracking.svg")).unwrap();
+    // plotters draws a dashed line as separate short segments: far more polylines than the eight
+    // solid curves would give.
+    let polylines = svg.matches("<polyline").count();
+    assert!(polylines > 40, "the reference is dashed: {polylines} polylines");
+    let out = vservo(&[
+        "plot",
+        csv.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--running-only",
+    ]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("190 ticks"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn plot_rejects_a_file_that_is_not_telemetry() {
+    let dir = temp_dir("plot-bad");
+    let csv = dir.join("bad.csv");
+    std::fs::write(&csv, "a,b,c\n1,2,3\n").unwrap();
+    let out = vservo(&[
+        "plot",
+        csv.to_str().unwrap(),
+        "--out",
+        dir.join("o").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("bad.csv") && err.contains("no column \"t_us\""),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

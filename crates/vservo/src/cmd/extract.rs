@@ -9,7 +9,7 @@ use vservo_reference::extract::{DEFAULT_MIN_OVERLAP, DEFAULT_PEAK_FLOOR, DEFAULT
 use vservo_reference::source::FOLDER_PERIOD_S;
 use vservo_reference::{ExtractConfig, Extraction, Filter, FrameSource};
 
-use crate::cmd::sim::plot::{self, FIRST, Panel, REFERENCE, Series};
+use crate::plot::{self, FIRST, Panel, REFERENCE, Series};
 
 /// Command-line arguments of `vservo extract`.
 #[derive(Debug, clap::Args)]

@@ -11,7 +11,6 @@
 mod output;
 mod paper43;
 mod paper53;
-pub(crate) mod plot;
 
 use std::path::PathBuf;
 

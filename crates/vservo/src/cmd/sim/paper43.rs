@@ -17,7 +17,8 @@ use vservo_control::{
     geometry, unwrap_near,
 };
 
-use super::{output, plot};
+use super::output;
+use crate::plot;
 
 /// The shipped parameters, `config/paper-4.3.toml`.
 pub const DEFAULT_CONFIG: &str = include_str!(concat!(

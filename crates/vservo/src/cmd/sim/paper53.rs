@@ -18,7 +18,8 @@ use vservo_control::{
 };
 use vservo_vision::{ImageView, Registrar};
 
-use super::{output, plot};
+use super::output;
+use crate::plot;
 
 /// The shipped parameters, `config/paper-5.3.toml`.
 pub const DEFAULT_CONFIG: &str = include_str!(concat!(
