@@ -172,9 +172,13 @@ fn bank_meets_issue_3_targets() {
         .filter(|r| !r.success)
         .map(|r| r.peak)
         .fold(f64::NEG_INFINITY, f64::max);
-    println!(
-        "lowest peak of a success {lowest_ok:.4}; highest peak of a failure {highest_fail:.4}"
-    );
+    if highest_fail.is_finite() {
+        println!(
+            "lowest peak of a success {lowest_ok:.4}; highest peak of a failure {highest_fail:.4}"
+        );
+    } else {
+        println!("lowest peak of a success {lowest_ok:.4}; no failure to flag");
+    }
     for r in scored.iter().filter(|r| !r.success) {
         println!(
             "failure {}: e_xy {:.3} px, e_scale {:+.3}%, e_theta {:+.3}°, peak {:.4}",
@@ -188,6 +192,12 @@ fn bank_meets_issue_3_targets() {
             misses.push(format!("{what} = {value:.4}"));
         }
     };
+    // No confident wrong answer: every failure's peak is below every success's peak.
+    check(
+        "highest peak of a failure",
+        highest_fail,
+        highest_fail < lowest_ok,
+    );
     check("similarity success %", s.success, s.success >= 99.5);
     check("|theta|>90 success %", b.success, b.success >= 100.0);
     check("similarity |e_xy| median px", s.xy.0, s.xy.0 <= 0.03);
