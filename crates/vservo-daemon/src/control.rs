@@ -411,7 +411,8 @@ impl ControlCore {
             State::LinkDown => self.state = State::Idle,
             State::Idle | State::Lost => {
                 let gate = match self.start_gate {
-                    Start::Immediate => self.state == State::Idle,
+                    // Leaving Lost always takes an explicit start.
+                    Start::Immediate => self.state == State::Idle || input.start,
                     Start::Command => input.start,
                 };
                 let usable = self
@@ -569,5 +570,151 @@ impl ControlCore {
             row.processing_us = now.saturating_sub(m.arrival_us);
         }
         row
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use vservo_reference::{Metadata, Sample};
+
+    use super::*;
+
+    const T0: u64 = 1_000_000_000;
+
+    fn core(extra: &str) -> ControlCore {
+        let samples = (0..=8)
+            .map(|i| {
+                let t = f64::from(i) * 0.125;
+                Sample {
+                    t,
+                    xi: Feature::new(10.0 * t, 0.0, 1.0, 0.0),
+                    dxi: Feature::new(10.0, 0.0, 0.0, 0.0),
+                    peak: 1.0,
+                    relay: 0,
+                    interpolated: false,
+                }
+            })
+            .collect();
+        let reference = Reference::new(Metadata::new(256, 256, 0.125), samples).unwrap();
+        let cfg = Config::parse(&format!("[reference]\nfile = \"r.csv\"\n{extra}"), "t").unwrap();
+        ControlCore::new(&cfg, Arc::new(reference)).unwrap()
+    }
+
+    fn measurement(capture_us: u64, xi_x: f64) -> Measurement {
+        Measurement {
+            feature: Feature::new(xi_x, 0.0, 1.0, 0.0),
+            capture_us,
+            arrival_us: capture_us,
+            published_us: capture_us,
+            peak: 0.9,
+            relay: 0,
+            frame_seq: 0,
+        }
+    }
+
+    fn input(now_us: u64, m: Option<Measurement>) -> TickInput {
+        TickInput {
+            now_us,
+            link_up: true,
+            start: false,
+            stop: false,
+            measurement: m,
+            robot_state: None,
+        }
+    }
+
+    #[test]
+    fn idle_until_link_and_measurement_then_running() {
+        let mut c = core("");
+        assert_eq!(c.tick(&input(T0, None)).state, State::Idle);
+        let mut down = input(T0 + 1000, Some(measurement(T0, 0.0)));
+        down.link_up = false;
+        assert_eq!(c.tick(&down).state, State::LinkDown);
+        assert_eq!(c.tick(&input(T0 + 2000, None)).state, State::Idle);
+        assert_eq!(c.tick(&input(T0 + 3000, None)).state, State::Running);
+    }
+
+    #[test]
+    fn command_start_gate_waits_for_a_start() {
+        let mut c = core("[control]\nstart = \"command\"\n");
+        let out = c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        assert_eq!((out.state, out.command), (State::Idle, Command::None));
+        let mut go = input(T0 + 1000, None);
+        go.start = true;
+        assert_eq!(c.tick(&go).state, State::Running);
+    }
+
+    #[test]
+    fn a_stale_measurement_means_lost_and_zero_velocity_until_a_new_start() {
+        let mut c = core("[control]\nmax-measurement-age-s = 0.2\n");
+        c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        let out = c.tick(&input(T0 + 100_000, None));
+        assert_eq!(out.state, State::Running);
+        let out = c.tick(&input(T0 + 250_000, None));
+        assert_eq!(out.state, State::Lost);
+        assert_eq!(out.command, Command::Velocity(Vector4::zeros()));
+        // A fresh measurement alone does not resume (immediate start only applies from Idle).
+        let out = c.tick(&input(T0 + 260_000, Some(measurement(T0 + 255_000, 0.0))));
+        assert_eq!(out.state, State::Lost);
+        let mut go = input(T0 + 270_000, None);
+        go.start = true;
+        assert_eq!(c.tick(&go).state, State::Running);
+    }
+
+    #[test]
+    fn paper_mode_sends_one_command_per_measurement() {
+        let mut c = core("[control]\nmode = \"paper\"\n");
+        let sent = |o: &TickOutput| matches!(o.command, Command::Velocity(_));
+        assert!(sent(&c.tick(&input(T0, Some(measurement(T0, 0.0))))));
+        for k in 1..125 {
+            assert!(!sent(&c.tick(&input(T0 + k * 1000, None))));
+        }
+        assert!(sent(&c.tick(&input(
+            T0 + 125_000,
+            Some(measurement(T0 + 125_000, 1.0))
+        ))));
+    }
+
+    #[test]
+    fn feedback_pulls_back_towards_the_reference() {
+        // Reference at rest (feedforward off): ξ_c 3 px ahead in x → V_x < 0 (Eq. 1 sign).
+        let mut c = core("[control]\nfeedforward = false\n");
+        c.tick(&input(T0, Some(measurement(T0, 3.0))));
+        let Command::Velocity(v) = c.tick(&input(T0 + 1000, None)).command else {
+            panic!("no command");
+        };
+        assert!(v[0] < 0.0, "{v:?}");
+    }
+
+    #[test]
+    fn stop_sends_one_stop_and_finishes() {
+        let mut c = core("");
+        c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        let mut stop = input(T0 + 1000, None);
+        stop.stop = true;
+        let out = c.tick(&stop);
+        assert_eq!((out.state, out.command), (State::Stopped, Command::Stop));
+        assert!(c.finished());
+        assert_eq!(c.tick(&input(T0 + 2000, None)).command, Command::None);
+    }
+
+    #[test]
+    fn at_end_stop_stops_after_the_hold() {
+        let mut c = core("[control]\nat-end = \"stop\"\nend-hold-s = 0.1\n");
+        let mut now = T0;
+        let mut stopped_at = None;
+        while now < T0 + 2_000_000 {
+            let m = (now - T0)
+                .is_multiple_of(100_000)
+                .then(|| measurement(now, 0.0));
+            if c.tick(&input(now, m)).command == Command::Stop {
+                stopped_at = Some(now);
+                break;
+            }
+            now += 1000;
+        }
+        // The reference lasts 1 s; plus the 0.1 s hold.
+        let t = (stopped_at.expect("never stopped") - T0) as f64 * 1e-6;
+        assert!((t - 1.1).abs() < 0.01, "stopped at {t} s");
     }
 }

@@ -59,6 +59,7 @@ struct Shared {
     ticks: AtomicU64,
     vision_errors: AtomicU64,
     processed: AtomicU64,
+    late_key_sets: AtomicU64,
     z0_bits: AtomicU64,
 }
 
@@ -79,6 +80,9 @@ pub struct Summary {
     pub frames_skipped: u64,
     /// Frames that could not be registered.
     pub vision_errors: u64,
+    /// Frames whose reference frame was not prepared in advance (its key was set on the
+    /// latency path, costing about one registration).
+    pub late_key_sets: u64,
     /// Commands and stops handed to the link.
     pub commands: u64,
     /// Successful link handshakes.
@@ -361,6 +365,9 @@ fn vision_loop(step: &mut VisionStep, shared: &Shared, frames: &FrameSink, perio
                 m.published_us = now_us();
                 shared.measurements.publish(m);
                 shared.processed.fetch_add(1, Ordering::Relaxed);
+                shared
+                    .late_key_sets
+                    .store(step.late_key_sets(), Ordering::Relaxed);
             }
             Err(e) => {
                 let n = shared.vision_errors.fetch_add(1, Ordering::Relaxed);
@@ -562,6 +569,7 @@ impl DaemonHandle {
             frames_processed: self.shared.processed.load(Ordering::Relaxed),
             frames_skipped: self.frames.skipped(),
             vision_errors: self.shared.vision_errors.load(Ordering::Relaxed),
+            late_key_sets: self.shared.late_key_sets.load(Ordering::Relaxed),
             commands: self.link.sent.load(Ordering::Relaxed),
             connects: self.link.connects.load(Ordering::Relaxed),
             tick_lateness: report.tick_lateness,

@@ -121,6 +121,7 @@ pub struct VisionStep {
     relay: Registrar,
     relay_index: Option<usize>,
     processed: u64,
+    late_key_sets: u64,
 }
 
 impl std::fmt::Debug for VisionStep {
@@ -164,6 +165,7 @@ impl VisionStep {
             relay,
             relay_index: None,
             processed: 0,
+            late_key_sets: 0,
         })
     }
 
@@ -220,8 +222,12 @@ impl VisionStep {
     /// [`DaemonError::Vision`] for a frame of the wrong size or without texture (e.g. an
     /// occluded lens), or before a key is set.
     pub fn process(&mut self, frame: &Frame, t_s: f64) -> Result<Measurement, DaemonError> {
-        self.prepare(t_s)?;
         let j = self.target_index(t_s);
+        if j != 0 && self.relay_index != Some(j) {
+            // Not prepared in advance: the key change costs latency now.
+            self.late_key_sets += 1;
+            self.prepare(t_s)?;
+        }
         let view = self.crop(frame)?;
         let samples = self.reference.samples();
         let (mut feature, mut peak, mut relay) = (Feature::KEY, 0.0, 0);
@@ -259,5 +265,12 @@ impl VisionStep {
     #[must_use]
     pub fn processed(&self) -> u64 {
         self.processed
+    }
+
+    /// Frames whose reference frame had not been prepared ([`VisionStep::prepare`]), so its
+    /// key was set on the latency path.
+    #[must_use]
+    pub fn late_key_sets(&self) -> u64 {
+        self.late_key_sets
     }
 }

@@ -57,13 +57,13 @@ fn reference() -> Reference {
     Reference::new(Metadata::new(256, 256, 0.125), samples).unwrap()
 }
 
-/// Runs the loop; returns the RMS ξxy tracking error (px) after the first second.
-fn run(control: &str) -> f64 {
+/// Runs the loop; returns the RMS ξxy tracking error (px) after the first second and the
+/// final `Z0` in use.
+fn run_with(control: &str, depth: &str) -> (f64, f64) {
     let text = format!(
         "[reference]\nfile = \"model.csv\"\n[camera]\nfocal-length-px = {F_PX}\n\
-         [depth]\nz0-m = {}\n[control]\nlambda = 1.5\nperiod-s = 0.001\n\
-         max-acceleration = [20.0, 20.0, 20.0, 50.0]\n{control}\n",
-        KEY.z()
+         [depth]\n{depth}\n[control]\nlambda = 1.5\nperiod-s = 0.001\n\
+         max-acceleration = [20.0, 20.0, 20.0, 50.0]\n{control}\n"
     );
     let cfg = Config::parse(&text, "model").unwrap();
     let mut core = ControlCore::new(&cfg, Arc::new(reference())).unwrap();
@@ -112,13 +112,20 @@ fn run(control: &str) -> f64 {
         }
         let due = pending.iter().position(|m| m.arrival_us <= now);
         let measurement = due.map(|i| pending.remove(i));
+        // The robot reports its state at 100 Hz, as sim-robot does.
+        let robot_state = k.is_multiple_of(10).then(|| vservo_proto::RobotState {
+            seq: k,
+            time_us: now,
+            pose: robot.pose(),
+            ..vservo_proto::RobotState::default()
+        });
         let out = core.tick(&TickInput {
             now_us: now,
             link_up: true,
             start: false,
             stop: false,
             measurement,
-            robot_state: None,
+            robot_state,
         });
         if let Command::Velocity(v) = out.command {
             let cmd = VelocityCommand {
@@ -148,7 +155,31 @@ fn run(control: &str) -> f64 {
         }
     }
     assert!(count > 8000, "the loop never ran ({count} samples)");
-    (sum / count as f64).sqrt()
+    ((sum / count as f64).sqrt(), core.z0_m())
+}
+
+fn run(control: &str) -> f64 {
+    run_with(control, &format!("z0-m = {}", KEY.z())).0
+}
+
+#[test]
+fn depth_estimated_online_from_robot_state_converges_and_keeps_the_tracking() {
+    let given = run("mode = \"preview\"");
+    for method in ["translation-rls", "kalman"] {
+        let (rms, z0) = run_with(
+            "mode = \"preview\"",
+            &format!("method = \"{method}\"\nz0-m = 0.4\nestimate-theta0 = true"),
+        );
+        println!(
+            "{method}: Z0 {z0:.4} m (true {}), RMS ξxy {rms:.4} px vs {given:.4} given",
+            KEY.z()
+        );
+        assert!((z0 - KEY.z()).abs() < 0.01 * KEY.z(), "{method}: Z0 = {z0}");
+        assert!(
+            rms < 3.0 * given + 0.05,
+            "{method}: RMS {rms} px vs {given} px with Z0 given"
+        );
+    }
 }
 
 #[test]

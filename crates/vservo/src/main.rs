@@ -3,6 +3,7 @@
 //! One binary with subcommands; each lives in its own module under `cmd/`.
 
 mod cmd;
+mod plot;
 
 use clap::{Parser, Subcommand};
 
@@ -26,6 +27,8 @@ enum Command {
     Extract(cmd::extract::Args),
     /// Run the daemon: follow a reference with the robot (exit 78 on a bad config).
     Run(cmd::run::Args),
+    /// Draw a run's telemetry like the paper's Figs. 13/14.
+    Plot(cmd::plot::Args),
 }
 
 /// `vservo run`, whose bad-config errors exit with `EX_CONFIG` (78) rather than 1.
@@ -47,6 +50,7 @@ fn main() -> std::process::ExitCode {
         Command::Sim(args) => cmd::sim::run(args),
         Command::Extract(args) => cmd::extract::run(args),
         Command::Run(args) => return run_daemon(args),
+        Command::Plot(args) => cmd::plot::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -221,6 +221,12 @@ fn follows_a_rendered_reference_with_the_real_binaries() {
     let summary: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap())
         .unwrap_or_else(|e| panic!("{e}: {stdout}"));
     println!("run took {:?}; summary {summary}", started.elapsed());
+    for l in stderr
+        .lines()
+        .filter(|l| l.contains("SCHED_FIFO") || l.contains("state "))
+    {
+        println!("daemon: {l}");
+    }
     drop(sim); // flushes the pose log
 
     // Telemetry: one row per control tick, none dropped.

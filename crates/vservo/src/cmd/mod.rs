@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod extract;
+pub mod plot;
 pub mod register;
 pub mod run;
 pub mod sim;

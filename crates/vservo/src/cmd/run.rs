@@ -56,7 +56,9 @@ fn init_logging() {
     let result = if std::env::var_os("JOURNAL_STREAM").is_some() {
         builder.with_ansi(false).without_time().try_init()
     } else {
-        builder.try_init()
+        builder
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .try_init()
     };
     // Already initialised (e.g. by an embedding program): keep that subscriber.
     drop(result);
@@ -91,6 +93,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "frames_processed": s.frames_processed,
         "frames_skipped": s.frames_skipped,
         "vision_errors": s.vision_errors,
+        "late_key_sets": s.late_key_sets,
         "commands": s.commands,
         "connects": s.connects,
         "tick_lateness": pct(&s.tick_lateness),
