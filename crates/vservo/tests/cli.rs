@@ -217,7 +217,10 @@ fn plot_draws_tracking_and_velocity_figures_from_telemetry() {
     // plotters draws a dashed line as separate short segments: far more polylines than the eight
     // solid curves would give.
     let polylines = svg.matches("<polyline").count();
-    assert!(polylines > 40, "the reference is dashed: {polylines} polylines");
+    assert!(
+        polylines > 40,
+        "the reference is dashed: {polylines} polylines"
+    );
     let out = vservo(&[
         "plot",
         csv.to_str().unwrap(),
