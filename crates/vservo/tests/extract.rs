@@ -305,3 +305,57 @@ fn extract_unregistrable_frame_fails_with_its_index_or_is_interpolated_with_skip
     assert!(exy < 1.0, "{exy}");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// The filter (and the other settings) can be chosen in a config file (DESIGN.md §3); the
+/// shipped config/extract.toml is valid; a flag wins over the file; an unknown key is an error
+/// naming the file and line.
+#[test]
+fn extract_takes_its_settings_from_a_config_file() {
+    let spiral = bank().join("videos/spiral");
+    let d = tmp("config");
+    let y4m = d.join("short.y4m");
+    write_y4m(&spiral, 12, true, &y4m);
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/extract.toml");
+    let out = d.join("shipped.csv");
+    let o = extract(&y4m, &out, &["--config", shipped.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        Reference::load(&out).unwrap().metadata().filter.to_string(),
+        "moving-average:10"
+    );
+
+    let cfg = d.join("extract.toml");
+    std::fs::write(&cfg, "filter = \"centred:5\"\nfocal-length-px = 300.0\n").unwrap();
+    let out = d.join("centred.csv");
+    let o = extract(&y4m, &out, &["--config", cfg.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = Reference::load(&out).unwrap();
+    assert_eq!(r.metadata().filter.to_string(), "centred:5");
+    assert_eq!(r.metadata().focal_px, Some(300.0));
+    let o = extract(
+        &y4m,
+        &out,
+        &["--config", cfg.to_str().unwrap(), "--filter", "none"],
+    );
+    assert!(o.status.success());
+    assert_eq!(
+        Reference::load(&out).unwrap().metadata().filter.to_string(),
+        "none"
+    );
+
+    std::fs::write(&cfg, "size = 256\nfliter = \"none\"\n").unwrap();
+    let o = extract(
+        &y4m,
+        &d.join("bad.csv"),
+        &["--config", cfg.to_str().unwrap()],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("extract.toml:2") && err.contains("fliter"),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(!d.join("bad.csv").exists());
+    std::fs::remove_dir_all(&d).ok();
+}

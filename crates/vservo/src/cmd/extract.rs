@@ -20,30 +20,35 @@ pub struct Args {
     /// The reference file to write (CSV, written atomically).
     #[arg(short, long)]
     pub output: PathBuf,
+    /// Settings file (TOML, e.g. config/extract.toml): every option below except the paths;
+    /// a flag given on the command line wins over the file.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Frame period in seconds (default: the video's own rate; 0.125 for a folder).
     #[arg(long)]
     pub period: Option<f64>,
     /// Registration size N: frames are centre-cropped to N x N (default 256).
-    #[arg(long, default_value_t = 256)]
-    pub size: usize,
-    /// Switch to a relay image when the POC peak falls below this (paper §3.3).
-    #[arg(long, default_value_t = DEFAULT_RELAY_THRESHOLD)]
-    pub relay_threshold: f64,
-    /// A frame whose peak stays below this even against the previous frame is unregistrable.
-    #[arg(long, default_value_t = DEFAULT_PEAK_FLOOR)]
-    pub peak_floor: f64,
+    #[arg(long)]
+    pub size: Option<usize>,
+    /// Switch to a relay image when the POC peak falls below this (paper §3.3; default 0.3).
+    #[arg(long)]
+    pub relay_threshold: Option<f64>,
+    /// A frame whose peak stays below this even against the previous frame is unregistrable
+    /// (default 0.1).
+    #[arg(long)]
+    pub peak_floor: Option<f64>,
     /// Also switch to a relay when the predicted overlap with the key/relay falls below this
-    /// fraction (0 = off).
-    #[arg(long, default_value_t = DEFAULT_MIN_OVERLAP)]
-    pub min_overlap: f64,
+    /// fraction (default 0 = off).
+    #[arg(long)]
+    pub min_overlap: Option<f64>,
     /// Re-register against the previous frame when ξ jumps from its prediction by more than
-    /// this (px at the image corners).
-    #[arg(long, default_value_t = 8.0)]
-    pub max_jump_px: f64,
-    /// Derivative filter: moving-average:N (the paper's causal one, default N = 10),
+    /// this (px at the image corners; default 8).
+    #[arg(long)]
+    pub max_jump_px: Option<f64>,
+    /// Derivative filter: moving-average:N (the paper's causal one, the default with N = 10),
     /// centred:N, savitzky-golay:N:ORDER, none.
-    #[arg(long, default_value_t = Filter::paper())]
-    pub filter: Filter,
+    #[arg(long)]
+    pub filter: Option<Filter>,
     /// Camera focal length in pixels, stored in the reference's metadata.
     #[arg(long)]
     pub focal_px: Option<f64>,
@@ -60,16 +65,33 @@ pub struct Args {
 /// # Errors
 /// Unreadable or unregistrable input, an unwritable output; nothing is written then.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let file = match &args.config {
+        Some(path) => Settings::load(path)?,
+        None => Settings::default(),
+    };
     let mut source = FrameSource::open(&args.input)?;
-    let mut cfg = ExtractConfig::new(args.size);
-    cfg.period_s = args.period.or(source.period_s()).unwrap_or(FOLDER_PERIOD_S);
-    cfg.relay_threshold = args.relay_threshold;
-    cfg.peak_floor = args.peak_floor;
-    cfg.min_overlap = args.min_overlap;
-    cfg.max_jump_px = args.max_jump_px;
-    cfg.filter = args.filter;
-    cfg.focal_px = args.focal_px;
-    cfg.skip_bad = args.skip_bad;
+    let mut cfg = ExtractConfig::new(args.size.or(file.size).unwrap_or(256));
+    cfg.period_s = args
+        .period
+        .or(file.period_s)
+        .or(source.period_s())
+        .unwrap_or(FOLDER_PERIOD_S);
+    cfg.relay_threshold = args
+        .relay_threshold
+        .or(file.relay_threshold)
+        .unwrap_or(DEFAULT_RELAY_THRESHOLD);
+    cfg.peak_floor = args
+        .peak_floor
+        .or(file.peak_floor)
+        .unwrap_or(DEFAULT_PEAK_FLOOR);
+    cfg.min_overlap = args
+        .min_overlap
+        .or(file.min_overlap)
+        .unwrap_or(DEFAULT_MIN_OVERLAP);
+    cfg.max_jump_px = args.max_jump_px.or(file.max_jump_px).unwrap_or(8.0);
+    cfg.filter = args.filter.or(file.filter).unwrap_or_else(Filter::paper);
+    cfg.focal_px = args.focal_px.or(file.focal_length_px);
+    cfg.skip_bad = args.skip_bad || file.skip_bad.unwrap_or(false);
 
     let bar = if std::io::stderr().is_terminal() {
         let bar = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0) as u64);
@@ -111,6 +133,45 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         reference.metadata().filter
     );
     Ok(())
+}
+
+/// The settings file of `vservo extract` (strict TOML, kebab-case keys, all optional).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+struct Settings {
+    size: Option<usize>,
+    period_s: Option<f64>,
+    relay_threshold: Option<f64>,
+    peak_floor: Option<f64>,
+    min_overlap: Option<f64>,
+    max_jump_px: Option<f64>,
+    #[serde(default, deserialize_with = "filter_from_text")]
+    filter: Option<Filter>,
+    focal_length_px: Option<f64>,
+    skip_bad: Option<bool>,
+}
+
+fn filter_from_text<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Filter>, D::Error> {
+    let text = <String as serde::Deserialize>::deserialize(d)?;
+    text.parse::<Filter>()
+        .map(Some)
+        .map_err(serde::de::Error::custom)
+}
+
+impl Settings {
+    fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        // One line: toml's messages span several lines with a caret diagram.
+        toml::from_str(&text).map_err(|e| {
+            let msg = e.message().to_owned();
+            let line = e.span().map(|s| 1 + text[..s.start].matches('\n').count());
+            match line {
+                Some(l) => anyhow::anyhow!("{}:{l}: {msg}", path.display()),
+                None => anyhow::anyhow!("{}: {msg}", path.display()),
+            }
+        })
+    }
 }
 
 const NAMES: [(&str, &str, &str); 4] = [
