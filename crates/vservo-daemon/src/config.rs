@@ -37,6 +37,9 @@ pub struct Config {
     /// Telemetry CSV.
     #[serde(default)]
     pub telemetry: TelemetryConfig,
+    /// The service layer: the `vservo ctl` socket.
+    #[serde(default)]
+    pub service: ServiceConfig,
 }
 
 /// `[reference]`.
@@ -175,10 +178,11 @@ pub enum AtEnd {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Start {
-    /// As soon as the link is up and the first measurement arrived.
+    /// The first start happens as soon as the link is up and the first good measurement
+    /// arrived; later starts (after `Lost`, a link loss or a halt) need an explicit one.
     #[default]
     Immediate,
-    /// Only after an explicit start ([`crate::DaemonHandle::start`]).
+    /// Only after an explicit start ([`crate::DaemonHandle::start`], `vservo ctl start`).
     Command,
 }
 
@@ -207,10 +211,18 @@ pub struct ControlConfig {
     /// Each command's time-to-live at the robot, ms (the robot ramps to zero after it).
     /// Default 200.
     pub command_ttl_ms: u32,
-    /// Measurements older than this are not used (the command decays to the feedforward term
-    /// only), s. Default 0.5.
+    /// A running daemon whose newest usable measurement is older than this, s, stops (state
+    /// `Lost`, zero velocity) until a new start. Default 0.5.
     pub max_measurement_age_s: f64,
-    /// When motion begins: `immediate` or `command`. Default `immediate`.
+    /// Tracking is lost when this many consecutive measurements have a POC peak below
+    /// `lost-peak`: state `Lost`, zero velocity until a new start. 1..=1000. Default 3.
+    pub lost_frames: u32,
+    /// The POC peak (0..1) below which a measurement counts towards `lost-frames`.
+    /// Default 0.1.
+    pub lost_peak: f64,
+    /// When motion begins: `immediate` or `command`. `immediate` applies to the first start
+    /// only: after `Lost`, a link loss or a `vservo ctl stop` motion resumes only on an
+    /// explicit start. Default `immediate`.
     pub start: Start,
     /// After the reference: `hold` or `stop`. Default `hold`.
     pub at_end: AtEnd,
@@ -232,6 +244,8 @@ impl Default for ControlConfig {
             max_acceleration: [2.0, 2.0, 2.0, 10.0],
             command_ttl_ms: 200,
             max_measurement_age_s: 0.5,
+            lost_frames: 3,
+            lost_peak: 0.1,
             start: Start::Immediate,
             at_end: AtEnd::Hold,
             end_hold_s: 0.5,
@@ -377,6 +391,26 @@ impl Default for TelemetryConfig {
     }
 }
 
+/// The default `service.ctl-socket`.
+pub const DEFAULT_CTL_SOCKET: &str = "/run/vservo/ctl.sock";
+
+/// `[service]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, rename_all = "kebab-case", deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// The Unix socket `vservo ctl` talks to (created mode 0660; a stale file is replaced;
+    /// removed at exit). Default `/run/vservo/ctl.sock` (systemd's `RuntimeDirectory`).
+    pub ctl_socket: PathBuf,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            ctl_socket: PathBuf::from(DEFAULT_CTL_SOCKET),
+        }
+    }
+}
+
 fn range_err(key: &str, value: impl std::fmt::Display, range: &str) -> ConfigError {
     ConfigError::OutOfRange {
         key: key.into(),
@@ -450,6 +484,7 @@ impl Config {
         if let Some(p) = self.telemetry.path.as_mut() {
             fix(p);
         }
+        fix(&mut self.service.ctl_socket);
     }
 
     /// Checks every value against its allowed range; the error names the key and the range.
@@ -556,6 +591,14 @@ impl Config {
             60.0,
             "(0, 60] s",
         )?;
+        if !(1..=1000).contains(&k.lost_frames) {
+            return Err(range_err(
+                "control.lost-frames",
+                k.lost_frames,
+                "[1, 1000] frames",
+            ));
+        }
+        check("control.lost-peak", k.lost_peak, 0.0, 1.0, "[0, 1]")?;
         check(
             "control.end-hold-s",
             k.end_hold_s,
@@ -666,6 +709,9 @@ impl Config {
                 r.vision_priority,
                 "[0, 99]",
             ));
+        }
+        if self.service.ctl_socket.as_os_str().is_empty() {
+            return Err(range_err("service.ctl-socket", "\"\"", "a socket path"));
         }
         if !(16..=1 << 22).contains(&self.telemetry.queue_rows) {
             return Err(range_err(

@@ -15,12 +15,26 @@
 //!   `now + lead`, `lead = response lag + link latency`: the reference is known in advance, so
 //!   the command can be issued as early as the robot needs it.
 //!
-//! # States
-//! `Idle` → `Running` once the link is up, a usable measurement has arrived and the start gate
-//! opened (`control.start`); the reference clock starts then (t_ref = 0). `Running` → `Lost`
-//! when the newest usable measurement is older than `control.max-measurement-age-s` (zero
-//! velocity; only a new start resumes). Any state → `LinkDown` while the link is down, then
-//! `Idle`. `Stopped` (after a stop request or `at-end = "stop"`) is final: one Stop is sent.
+//! # States (the safety rules)
+//! - `Idle` → `Running` once the link is up, a fresh measurement with a good peak has arrived
+//!   and the start gate opened: an explicit start ([`TickInput::start`]), or, with
+//!   `control.start = "immediate"`, the first time only. The reference clock starts then
+//!   (t_ref = 0).
+//! - `Running` → `Lost` when the newest usable measurement is older than
+//!   `control.max-measurement-age-s` ([`LostReason::Stale`]) or `control.lost-frames`
+//!   consecutive measurements had a POC peak below `control.lost-peak`
+//!   ([`LostReason::LowPeak`]): a zero velocity is sent on that very tick and on every tick
+//!   after, until a new explicit start.
+//! - Any state but `Stopped` → `LinkDown` while the link is down (nothing can be sent; the
+//!   robot's command watchdog stops it), then `Idle`; motion resumes only on a new explicit
+//!   start, also with `start = "immediate"`.
+//! - A halt ([`ControlCore::halt`], `vservo ctl stop`) → `Stopped` with one Stop sent; a new
+//!   start resumes. A stop request ([`TickInput::stop`]) or `at-end = "stop"` → `Stopped` for
+//!   good ([`ControlCore::finished`]): one Stop is sent.
+//!
+//! The reference clock pauses whenever motion stops after the first start and a new start
+//! resumes it where it paused, so the robot continues the taught motion from where it is
+//! instead of being pulled back to the start.
 
 use std::sync::Arc;
 
@@ -46,11 +60,13 @@ pub enum State {
     Idle = 0,
     /// Following the reference.
     Running = 1,
-    /// Tracking lost (stale measurement): zero velocity until a new start.
+    /// Tracking lost (stale measurement or low peak, [`LostReason`]): zero velocity until a
+    /// new start.
     Lost = 2,
     /// The robot link is down: nothing can be commanded.
     LinkDown = 3,
-    /// Stopped for good (stop request or end of the reference).
+    /// Stopped: for good after a stop request or the end of the reference, or halted until a
+    /// new start ([`ControlCore::halt`]).
     Stopped = 4,
 }
 
@@ -76,6 +92,67 @@ impl State {
             3 => Self::LinkDown,
             4 => Self::Stopped,
             _ => Self::Idle,
+        }
+    }
+}
+
+/// Why tracking was declared lost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LostReason {
+    /// `frames` consecutive measurements had a POC peak below `threshold`; `peak` is the last.
+    LowPeak {
+        /// The last measurement's peak.
+        peak: f64,
+        /// `control.lost-peak`.
+        threshold: f64,
+        /// Consecutive low-peak measurements (`control.lost-frames`).
+        frames: u32,
+    },
+    /// The newest usable measurement was `age_s` old, more than `max_age_s`.
+    Stale {
+        /// Its age, s.
+        age_s: f64,
+        /// `control.max-measurement-age-s`.
+        max_age_s: f64,
+    },
+}
+
+impl LostReason {
+    /// A stable code for atomics and status displays: 1 low peak, 2 stale.
+    #[must_use]
+    pub fn code(&self) -> u8 {
+        match self {
+            Self::LowPeak { .. } => 1,
+            Self::Stale { .. } => 2,
+        }
+    }
+
+    /// The name of the code ([`LostReason::code`]): `low-peak`, `stale`, or `none`.
+    #[must_use]
+    pub fn code_name(code: u8) -> &'static str {
+        match code {
+            1 => "low-peak",
+            2 => "stale",
+            _ => "none",
+        }
+    }
+}
+
+impl std::fmt::Display for LostReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::LowPeak {
+                peak,
+                threshold,
+                frames,
+            } => write!(
+                f,
+                "POC peak below {threshold:.3} for {frames} consecutive frames (last {peak:.3})"
+            ),
+            Self::Stale { age_s, max_age_s } => write!(
+                f,
+                "newest usable measurement is {age_s:.3} s old (max {max_age_s:.3} s)"
+            ),
         }
     }
 }
@@ -210,7 +287,21 @@ pub struct ControlCore {
     lead_s: f64,
     min_peak: f64,
     max_age_us: u64,
+    lost_peak: f64,
+    lost_frames: u32,
+    /// Consecutive measurements with a peak below `lost_peak`.
+    low_run: u32,
+    last_peak: f64,
+    lost_reason: Option<LostReason>,
     start_gate: Start,
+    /// Whether motion was ever started (`immediate` only opens the first start).
+    started: bool,
+    /// A halt was requested ([`ControlCore::halt`]), to be applied at the next tick.
+    halt_requested: bool,
+    /// The current `Stopped` is a halt (a start resumes), not the final stop.
+    halted: bool,
+    /// Reference time, µs, at which the clock paused (motion stopped).
+    hold_us: u64,
     at_end: AtEnd,
     end_hold_s: f64,
     min_displacement_px: f64,
@@ -273,7 +364,16 @@ impl ControlCore {
             lead_s: cfg.preview_lead_s(),
             min_peak: cfg.vision.min_peak,
             max_age_us: (k.max_measurement_age_s * 1e6) as u64,
+            lost_peak: k.lost_peak,
+            lost_frames: k.lost_frames,
+            low_run: 0,
+            last_peak: 0.0,
+            lost_reason: None,
             start_gate: k.start,
+            started: false,
+            halt_requested: false,
+            halted: false,
+            hold_us: 0,
             at_end: k.at_end,
             end_hold_s: k.end_hold_s,
             min_displacement_px: d.min_displacement_px,
@@ -321,10 +421,52 @@ impl ControlCore {
         self.ticks
     }
 
-    /// Whether the run is over (`Stopped` and the stop was handed out).
+    /// Whether the run is over (`Stopped` for good, not halted, and the stop was handed out).
     #[must_use]
     pub fn finished(&self) -> bool {
-        self.state == State::Stopped && self.stop_sent
+        self.is_final() && self.stop_sent
+    }
+
+    /// Whether the state is the final `Stopped` (a stop request or the end of the reference;
+    /// not a halt).
+    #[must_use]
+    pub fn is_final(&self) -> bool {
+        self.state == State::Stopped && !self.halted
+    }
+
+    /// Asks for a halt at the next tick: from any state but the final `Stopped`, state
+    /// `Stopped` and one Stop to the robot; a new start resumes (the reference clock paused).
+    pub fn halt(&mut self) {
+        self.halt_requested = true;
+    }
+
+    /// Why tracking was last declared lost (kept until the next start).
+    #[must_use]
+    pub fn lost_reason(&self) -> Option<LostReason> {
+        self.lost_reason
+    }
+
+    /// The reference clock's origin, µs on the daemon's clock (t_ref = (t − t0)·1e-6); 0 before
+    /// the first start. While motion is stopped the origin moves with time so t_ref stays
+    /// paused.
+    #[must_use]
+    pub fn t0_us(&self) -> u64 {
+        self.t0_us
+    }
+
+    /// Whether a start now would be accepted (link up, a fresh measurement with a good peak,
+    /// not stopped for good), as of the last tick.
+    #[must_use]
+    pub fn can_start(&self, now_us: u64, link_up: bool) -> bool {
+        link_up && !self.is_final() && self.tracking_ok(now_us)
+    }
+
+    /// A fresh usable measurement and the newest measurement's peak not low.
+    fn tracking_ok(&self, now: u64) -> bool {
+        self.low_run == 0
+            && self
+                .latest
+                .is_some_and(|m| now.saturating_sub(m.capture_us) <= self.max_age_us)
     }
 
     /// The reference time (s since the start of motion) at `t_us`.
@@ -352,15 +494,26 @@ impl ControlCore {
                 .push(s.time_us, Vector4::new(p.x, p.y, p.z, p.theta));
         }
         let mut fresh = false;
-        if let Some(m) = input.measurement
-            && m.peak >= self.min_peak
-            && m.feature.0.iter().all(|x| x.is_finite())
-        {
-            self.latest = Some(m);
-            fresh = true;
-            self.update_depth(&m);
+        if let Some(m) = input.measurement {
+            let finite = m.feature.0.iter().all(|x| x.is_finite());
+            // A NaN peak counts as low.
+            if finite && m.peak >= self.lost_peak {
+                self.low_run = 0;
+            } else {
+                self.low_run = self.low_run.saturating_add(1);
+                self.last_peak = m.peak;
+            }
+            if finite && m.peak >= self.min_peak {
+                self.latest = Some(m);
+                fresh = true;
+                self.update_depth(&m);
+            }
         }
         self.step_state(input);
+        if self.state != State::Running && self.started {
+            // The reference clock is paused while not moving.
+            self.t0_us = now.saturating_sub(self.hold_us);
+        }
         if let Some(m) = self.latest {
             self.latest_ref = self.reference_at(self.t_ref(m.capture_us)).0;
         }
@@ -399,42 +552,81 @@ impl ControlCore {
         }
     }
 
+    /// Leaves `Running` (or another state) for `to`, pausing the reference clock.
+    fn leave(&mut self, to: State, now: u64) {
+        if self.state == State::Running {
+            self.hold_us = now.saturating_sub(self.t0_us);
+        }
+        self.state = to;
+    }
+
     fn step_state(&mut self, input: &TickInput) {
         let now = input.now_us;
-        if input.stop && self.state != State::Stopped {
-            self.state = State::Stopped;
+        if input.stop && !self.is_final() {
+            self.leave(State::Stopped, now);
+            if self.halted {
+                // The halt's Stop may already have gone out; the final stop sends its own.
+                self.stop_sent = false;
+            }
+            self.halted = false;
+            self.halt_requested = false;
+            return;
+        }
+        if std::mem::take(&mut self.halt_requested) && self.state != State::Stopped {
+            self.leave(State::Stopped, now);
+            self.halted = true;
+            self.stop_sent = false;
             return;
         }
         match self.state {
-            State::Stopped => {}
-            _ if !input.link_up => self.state = State::LinkDown,
-            State::LinkDown => self.state = State::Idle,
-            State::Idle | State::Lost => {
+            State::Stopped if !self.halted => {}
+            State::Stopped | State::Idle | State::Lost if input.link_up => {
                 let gate = match self.start_gate {
-                    // Leaving Lost always takes an explicit start.
-                    Start::Immediate => self.state == State::Idle || input.start,
+                    // `immediate` opens the first start only; every later one is explicit.
+                    Start::Immediate => input.start || (!self.started && self.state == State::Idle),
                     Start::Command => input.start,
                 };
-                let usable = self
-                    .latest
-                    .is_some_and(|m| now.saturating_sub(m.capture_us) <= self.max_age_us);
-                if gate && usable {
+                if gate && self.tracking_ok(now) {
+                    if self.started {
+                        // Resume the reference where it paused.
+                        self.t0_us = now.saturating_sub(self.hold_us);
+                    } else {
+                        self.t0_us = now;
+                        self.started = true;
+                    }
                     self.state = State::Running;
-                    self.t0_us = now;
+                    self.halted = false;
+                    self.stop_sent = false;
+                    self.lost_reason = None;
                     self.limiter.reset(Vector4::zeros());
                     self.last_command_us = 0;
                 }
             }
+            State::Stopped => {}
+            _ if !input.link_up => self.leave(State::LinkDown, now),
+            State::LinkDown => self.state = State::Idle,
+            State::Idle | State::Lost => {}
             State::Running => {
-                let stale = self
+                let age_us = self
                     .latest
-                    .is_none_or(|m| now.saturating_sub(m.capture_us) > self.max_age_us);
-                if stale {
-                    self.state = State::Lost;
+                    .map_or(u64::MAX, |m| now.saturating_sub(m.capture_us));
+                if age_us > self.max_age_us {
+                    self.lost_reason = Some(LostReason::Stale {
+                        age_s: age_us as f64 * 1e-6,
+                        max_age_s: self.max_age_us as f64 * 1e-6,
+                    });
+                    self.leave(State::Lost, now);
+                } else if self.low_run >= self.lost_frames {
+                    self.lost_reason = Some(LostReason::LowPeak {
+                        peak: self.last_peak,
+                        threshold: self.lost_peak,
+                        frames: self.low_run,
+                    });
+                    self.leave(State::Lost, now);
                 } else if self.at_end == AtEnd::Stop
                     && self.t_ref(now) > self.reference.end() + self.end_hold_s
                 {
-                    self.state = State::Stopped;
+                    self.leave(State::Stopped, now);
                 }
             }
         }
@@ -546,8 +738,7 @@ impl ControlCore {
             Command::Stop => (true, Vector4::zeros()),
             Command::None => (false, self.held),
         };
-        let running =
-            matches!(self.state, State::Running | State::Lost | State::Stopped) && self.t0_us != 0;
+        let running = self.started;
         let mut row = Row {
             t_us: now,
             t_ref_s: if running { self.t_ref(now) } else { 0.0 },
@@ -659,6 +850,163 @@ mod tests {
         let mut go = input(T0 + 270_000, None);
         go.start = true;
         assert_eq!(c.tick(&go).state, State::Running);
+    }
+
+    fn with_peak(mut m: Measurement, peak: f64) -> Measurement {
+        m.peak = peak;
+        m
+    }
+
+    fn is_zero(c: Command) -> bool {
+        c == Command::Velocity(Vector4::zeros())
+    }
+
+    #[test]
+    fn a_stale_measurement_zeroes_the_velocity_on_the_first_tick_past_the_age() {
+        // 1 kHz in simulated time, measurements every 125 ms until they stop at 0.5 s.
+        let mut c = core("[control]\nmax-measurement-age-s = 0.2\n");
+        let mut lost_at = None;
+        for k in 0..2000u64 {
+            let now = T0 + k * 1000;
+            let m = (k <= 500 && k.is_multiple_of(125)).then(|| measurement(now, 0.0));
+            let out = c.tick(&input(now, m));
+            if out.state == State::Lost {
+                assert!(is_zero(out.command), "{:?}", out.command);
+                lost_at = Some(k);
+                break;
+            }
+            assert_eq!(out.state, State::Running, "tick {k}");
+            assert!(matches!(out.command, Command::Velocity(v) if v != Vector4::zeros()));
+        }
+        // The last measurement was captured at tick 500; 200 ms later it is stale.
+        assert_eq!(lost_at, Some(701), "first tick with age > 0.2 s");
+        assert!(matches!(
+            c.lost_reason(),
+            Some(LostReason::Stale { age_s, .. }) if (age_s - 0.201).abs() < 1e-9
+        ));
+    }
+
+    #[test]
+    fn low_peak_for_n_frames_is_lost_within_the_tick_and_needs_a_new_start() {
+        let mut c = core("[control]\nlost-frames = 3\nlost-peak = 0.2\n");
+        c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        assert_eq!(c.state(), State::Running);
+        // Two low frames (one even below vision.min-peak): still running.
+        let out = c.tick(&input(
+            T0 + 1000,
+            Some(with_peak(measurement(T0 + 1000, 0.0), 0.1)),
+        ));
+        assert_eq!(out.state, State::Running);
+        let out = c.tick(&input(
+            T0 + 2000,
+            Some(with_peak(measurement(T0 + 2000, 0.0), 0.01)),
+        ));
+        assert_eq!(out.state, State::Running);
+        // The third: Lost, and the same tick's command is a zero velocity.
+        let out = c.tick(&input(
+            T0 + 3000,
+            Some(with_peak(measurement(T0 + 3000, 0.0), 0.15)),
+        ));
+        assert_eq!(out.state, State::Lost);
+        assert!(is_zero(out.command), "{:?}", out.command);
+        assert_eq!(
+            c.lost_reason(),
+            Some(LostReason::LowPeak {
+                peak: 0.15,
+                threshold: 0.2,
+                frames: 3
+            })
+        );
+        // A start while the peak is still low is refused.
+        let mut go = input(T0 + 4000, Some(with_peak(measurement(T0 + 4000, 0.0), 0.1)));
+        go.start = true;
+        assert_eq!(c.tick(&go).state, State::Lost);
+        // Good frames alone do not resume (immediate applies to the first start only) ...
+        let out = c.tick(&input(T0 + 5000, Some(measurement(T0 + 5000, 0.0))));
+        assert_eq!(out.state, State::Lost);
+        assert!(is_zero(out.command));
+        // ... a new start does.
+        let mut go = input(T0 + 6000, None);
+        go.start = true;
+        assert_eq!(c.tick(&go).state, State::Running);
+        assert_eq!(c.lost_reason(), None);
+    }
+
+    #[test]
+    fn a_good_frame_resets_the_low_peak_count() {
+        let mut c = core("[control]\nlost-frames = 2\nlost-peak = 0.2\n");
+        c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        for k in 1..20u64 {
+            let peak = if k % 2 == 0 { 0.9 } else { 0.1 };
+            let now = T0 + k * 1000;
+            let out = c.tick(&input(now, Some(with_peak(measurement(now, 0.0), peak))));
+            assert_eq!(out.state, State::Running, "tick {k}");
+        }
+    }
+
+    #[test]
+    fn after_a_link_loss_immediate_does_not_restart_until_a_new_start() {
+        let mut c = core("");
+        c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        assert_eq!(c.state(), State::Running);
+        let mut down = input(T0 + 100_000, Some(measurement(T0 + 100_000, 0.0)));
+        down.link_up = false;
+        let out = c.tick(&down);
+        assert_eq!((out.state, out.command), (State::LinkDown, Command::None));
+        // The link is back, measurements are fresh: Idle, nothing sent, for as long as it takes.
+        for k in 1..=500u64 {
+            let now = T0 + 100_000 + k * 1000;
+            let m = k.is_multiple_of(100).then(|| measurement(now, 0.0));
+            let out = c.tick(&input(now, m));
+            assert_eq!(
+                (out.state, out.command),
+                (State::Idle, Command::None),
+                "tick {k}"
+            );
+        }
+        let mut go = input(T0 + 700_000, None);
+        go.start = true;
+        let out = c.tick(&go);
+        assert_eq!(out.state, State::Running);
+        // The reference resumes where it paused (0.1 s), not at 0 and not at 0.7 s.
+        assert!(
+            (out.row.t_ref_s - 0.1).abs() < 1e-9,
+            "t_ref {}",
+            out.row.t_ref_s
+        );
+    }
+
+    #[test]
+    fn a_halt_sends_one_stop_and_a_start_resumes_but_a_stop_is_final() {
+        let mut c = core("");
+        c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        c.halt();
+        let out = c.tick(&input(T0 + 1000, None));
+        assert_eq!((out.state, out.command), (State::Stopped, Command::Stop));
+        assert!(!c.finished() && !c.is_final());
+        let out = c.tick(&input(T0 + 2000, Some(measurement(T0 + 2000, 0.0))));
+        assert_eq!((out.state, out.command), (State::Stopped, Command::None));
+        let mut go = input(T0 + 3000, None);
+        go.start = true;
+        assert_eq!(c.tick(&go).state, State::Running);
+        let mut stop = input(T0 + 4000, None);
+        stop.stop = true;
+        assert_eq!(c.tick(&stop).command, Command::Stop);
+        assert!(c.finished());
+        let mut go = input(T0 + 5000, Some(measurement(T0 + 5000, 0.0)));
+        go.start = true;
+        assert_eq!(c.tick(&go).state, State::Stopped);
+    }
+
+    #[test]
+    fn command_gate_never_moves_without_a_start() {
+        let mut c = core("[control]\nstart = \"command\"\n");
+        for k in 0..1000u64 {
+            let now = T0 + k * 1000;
+            let m = k.is_multiple_of(125).then(|| measurement(now, 5.0));
+            let out = c.tick(&input(now, m));
+            assert_eq!((out.state, out.command), (State::Idle, Command::None));
+        }
     }
 
     #[test]

@@ -12,7 +12,7 @@ use vservo_reference::Reference;
 
 use crate::camera::{self, FrameSink, Replay, v4l2};
 use crate::config::{CameraSource, Config};
-use crate::control::{Command, ControlCore, Measurement, State, TickInput, TickOutput};
+use crate::control::{Command, ControlCore, LostReason, Measurement, State, TickInput, TickOutput};
 use crate::error::DaemonError;
 use crate::handoff::Mailbox;
 use crate::link::{self, LinkShared, Outgoing};
@@ -53,7 +53,28 @@ struct Shared {
     state: AtomicU8,
     start: AtomicBool,
     stop: AtomicBool,
+    halt: AtomicBool,
     quit: AtomicBool,
+    /// Bumped by the control thread after every tick that consumed the start/halt flags.
+    requests_seen: AtomicU64,
+    /// Whether the last tick would have accepted a start.
+    can_start: AtomicBool,
+    /// Whether the state is the final `Stopped`.
+    final_stop: AtomicBool,
+    /// The last tick's e = ξ_c − ξ_ref, f64 bits.
+    error_bits: [AtomicU64; 4],
+    /// The last tick's ξ_c, f64 bits.
+    xi_c_bits: [AtomicU64; 4],
+    peak_bits: AtomicU64,
+    relay: AtomicU64,
+    t_ref_bits: AtomicU64,
+    measured: AtomicBool,
+    theta0_bits: AtomicU64,
+    /// [`LostReason`] as atomics: code (0 none), then its numbers.
+    lost_code: AtomicU8,
+    lost_a_bits: AtomicU64,
+    lost_b_bits: AtomicU64,
+    lost_frames: AtomicU64,
     /// Reference start (t_ref = 0) in µs; 0 while not running.
     t0_us: AtomicU64,
     ticks: AtomicU64,
@@ -101,6 +122,39 @@ pub struct Summary {
     pub theta0_rad: f64,
 }
 
+/// A fuller snapshot than [`Status`], for `vservo ctl status`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Snapshot {
+    /// The state, link, tick and frame counts and `Z0`.
+    pub status: Status,
+    /// Successful link handshakes so far.
+    pub connects: u64,
+    /// Last heartbeat round trip, µs (0 before the first).
+    pub rtt_us: u64,
+    /// Whether a measurement has been used yet (`error`, `xi_c`, `peak`, `relay` are zeros
+    /// before).
+    pub measured: bool,
+    /// e = ξ_c − ξ_ref of the newest measurement (ξx px, ξy px, 1/κ, θ rad).
+    pub error: [f64; 4],
+    /// The newest measured ξ_c.
+    pub xi_c: [f64; 4],
+    /// Its POC peak (0..1).
+    pub peak: f64,
+    /// The reference frame it was registered against (0 = the key frame).
+    pub relay: u64,
+    /// Reference time, s (paused while not moving; 0 before the first start).
+    pub t_ref_s: f64,
+    /// `Θ0` in use, rad.
+    pub theta0_rad: f64,
+    /// Why tracking was last lost (until the next start).
+    pub lost: Option<LostReason>,
+    /// Whether a start would be accepted now (link up, fresh measurement with a good peak,
+    /// not stopped for good).
+    pub can_start: bool,
+    /// Whether the state is the final `Stopped` (the run is over; no start resumes).
+    pub stopped_for_good: bool,
+}
+
 /// A snapshot for status displays.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Status {
@@ -124,6 +178,95 @@ struct ControlReport {
     final_state: State,
     z0_m: f64,
     theta0_rad: f64,
+}
+
+/// A cheap, cloneable remote control of a running daemon (start, halt, stop, status), for
+/// the `vservo ctl` socket and other threads; obtained from [`DaemonHandle::controller`].
+#[derive(Debug, Clone)]
+pub struct Controller {
+    shared: Arc<Shared>,
+    link: Arc<LinkShared>,
+}
+
+impl Controller {
+    /// As [`DaemonHandle::start`].
+    pub fn start(&self) {
+        self.shared.start.store(true, Ordering::Release);
+    }
+
+    /// As [`DaemonHandle::halt`].
+    pub fn halt(&self) {
+        self.shared.halt.store(true, Ordering::Release);
+    }
+
+    /// As [`DaemonHandle::stop`].
+    pub fn stop(&self) {
+        self.shared.stop.store(true, Ordering::Release);
+    }
+
+    /// As [`DaemonHandle::status`].
+    #[must_use]
+    pub fn status(&self) -> Status {
+        Status {
+            state: State::from_code(self.shared.state.load(Ordering::Acquire)),
+            link_up: self.link.up.load(Ordering::Acquire),
+            ticks: self.shared.ticks.load(Ordering::Relaxed),
+            frames_processed: self.shared.processed.load(Ordering::Relaxed),
+            z0_m: f64::from_bits(self.shared.z0_bits.load(Ordering::Relaxed)),
+        }
+    }
+
+    /// As [`DaemonHandle::snapshot`].
+    #[must_use]
+    pub fn snapshot(&self) -> Snapshot {
+        let sh = &self.shared;
+        let f = |a: &AtomicU64| f64::from_bits(a.load(Ordering::Relaxed));
+        let four = |a: &[AtomicU64; 4]| [f(&a[0]), f(&a[1]), f(&a[2]), f(&a[3])];
+        let lost = match sh.lost_code.load(Ordering::Acquire) {
+            1 => Some(LostReason::LowPeak {
+                peak: f(&sh.lost_a_bits),
+                threshold: f(&sh.lost_b_bits),
+                frames: u32::try_from(sh.lost_frames.load(Ordering::Relaxed)).unwrap_or(u32::MAX),
+            }),
+            2 => Some(LostReason::Stale {
+                age_s: f(&sh.lost_a_bits),
+                max_age_s: f(&sh.lost_b_bits),
+            }),
+            _ => None,
+        };
+        Snapshot {
+            status: self.status(),
+            connects: self.link.connects.load(Ordering::Relaxed),
+            rtt_us: self.link.rtt_us.load(Ordering::Relaxed),
+            measured: sh.measured.load(Ordering::Relaxed),
+            error: four(&sh.error_bits),
+            xi_c: four(&sh.xi_c_bits),
+            peak: f(&sh.peak_bits),
+            relay: sh.relay.load(Ordering::Relaxed),
+            t_ref_s: f(&sh.t_ref_bits),
+            theta0_rad: f(&sh.theta0_bits),
+            lost,
+            can_start: sh.can_start.load(Ordering::Relaxed),
+            stopped_for_good: sh.final_stop.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Waits (up to `timeout`) until the control thread has run a tick that saw the start,
+    /// halt and stop requests made before this call; false on timeout (control thread gone or
+    /// stalled).
+    #[must_use]
+    pub fn wait_applied(&self, timeout: Duration) -> bool {
+        // Two ticks: the one running now may have read the flags before they were set.
+        let target = self.shared.requests_seen.load(Ordering::Acquire) + 2;
+        let deadline = Instant::now() + timeout;
+        while self.shared.requests_seen.load(Ordering::Acquire) < target {
+            if Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        true
+    }
 }
 
 /// The daemon: construct with [`Daemon::start`].
@@ -399,6 +542,9 @@ fn control_loop(
     let mut prev_state = core.state();
     let mut next = Instant::now();
     loop {
+        if shared.halt.swap(false, Ordering::AcqRel) {
+            core.halt();
+        }
         let now = now_us();
         let measurement = shared.measurements.take();
         if let Some(m) = &measurement {
@@ -430,13 +576,20 @@ fn control_loop(
             Command::None => {}
         }
         if out.state != prev_state {
-            info!("state {} -> {}", prev_state.as_str(), out.state.as_str());
-            if out.state == State::Running {
-                shared.t0_us.store(now, Ordering::Release);
-            }
+            log_transition(prev_state, core, link_up);
+            publish_lost(shared, core.lost_reason());
             prev_state = out.state;
         }
+        if core.t0_us() != 0 {
+            shared.t0_us.store(core.t0_us(), Ordering::Release);
+        }
+        publish_row(shared, &out);
+        shared
+            .can_start
+            .store(core.can_start(now, link_up), Ordering::Relaxed);
+        shared.final_stop.store(core.is_final(), Ordering::Relaxed);
         shared.state.store(out.state as u8, Ordering::Release);
+        shared.requests_seen.fetch_add(1, Ordering::AcqRel);
         shared.ticks.store(core.ticks(), Ordering::Relaxed);
         shared
             .z0_bits
@@ -447,8 +600,7 @@ fn control_loop(
         if let Some(h) = hook.as_mut() {
             h(&out);
         }
-        let stopped = out.state == State::Stopped;
-        if (stopped && (core.finished() || !link_up)) || shared.quit.load(Ordering::Acquire) {
+        if core.finished() || (core.is_final() && !link_up) || shared.quit.load(Ordering::Acquire) {
             break;
         }
         // Absolute schedule; after an overrun, start again from now rather than bursting.
@@ -473,6 +625,65 @@ fn control_loop(
     }
 }
 
+/// Logs a state change: the safety stops (`Lost`, `LinkDown`) as warnings with the reason.
+#[cold]
+fn log_transition(from: State, core: &ControlCore, link_up: bool) {
+    let (from, to) = (from.as_str(), core.state());
+    match to {
+        State::Lost => match core.lost_reason() {
+            Some(r) => warn!(
+                reason = LostReason::code_name(r.code()),
+                "state {from} -> Lost: {r}; zero velocity until a new start"
+            ),
+            None => warn!("state {from} -> Lost; zero velocity until a new start"),
+        },
+        State::LinkDown => warn!(
+            "state {from} -> LinkDown: robot link lost; no commands until it is back and a new \
+             start"
+        ),
+        State::Stopped if core.is_final() => info!("state {from} -> Stopped (final)"),
+        State::Stopped => info!("state {from} -> Stopped (halted; a start resumes)"),
+        State::Idle if from == "LinkDown" && link_up => {
+            info!("state {from} -> Idle: link back; waiting for a start");
+        }
+        _ => info!("state {from} -> {}", to.as_str()),
+    }
+}
+
+fn publish_lost(shared: &Shared, lost: Option<LostReason>) {
+    let (code, a, b, n) = match lost {
+        None => (0, 0.0, 0.0, 0),
+        Some(LostReason::LowPeak {
+            peak,
+            threshold,
+            frames,
+        }) => (1, peak, threshold, u64::from(frames)),
+        Some(LostReason::Stale { age_s, max_age_s }) => (2, age_s, max_age_s, 0),
+    };
+    shared.lost_a_bits.store(a.to_bits(), Ordering::Relaxed);
+    shared.lost_b_bits.store(b.to_bits(), Ordering::Relaxed);
+    shared.lost_frames.store(n, Ordering::Relaxed);
+    shared.lost_code.store(code, Ordering::Release);
+}
+
+/// The tick's status values, as atomics (no lock, no allocation).
+fn publish_row(shared: &Shared, out: &TickOutput) {
+    let r = &out.row;
+    for k in 0..4 {
+        shared.error_bits[k].store(r.error[k].to_bits(), Ordering::Relaxed);
+        shared.xi_c_bits[k].store(r.xi_c[k].to_bits(), Ordering::Relaxed);
+    }
+    shared.peak_bits.store(r.peak.to_bits(), Ordering::Relaxed);
+    shared.relay.store(r.relay as u64, Ordering::Relaxed);
+    shared
+        .t_ref_bits
+        .store(r.t_ref_s.to_bits(), Ordering::Relaxed);
+    shared
+        .theta0_bits
+        .store(r.theta0_rad.to_bits(), Ordering::Relaxed);
+    shared.measured.store(r.capture_us != 0, Ordering::Relaxed);
+}
+
 fn command(seq: u64, now: u64, v: &Vector4<f64>, ttl_ms: u32) -> VelocityCommand {
     VelocityCommand {
         seq,
@@ -488,9 +699,50 @@ fn command(seq: u64, now: u64, v: &Vector4<f64>, ttl_ms: u32) -> VelocityCommand
 }
 
 impl DaemonHandle {
-    /// Opens the start gate (`control.start = "command"`; also resumes after `Lost`).
+    /// Opens the start gate (`control.start = "command"`; also resumes after `Lost`, a link
+    /// loss or a halt). Ignored by a tick that cannot start (no link, no fresh good
+    /// measurement; see [`Snapshot::can_start`]).
     pub fn start(&self) {
         self.shared.start.store(true, Ordering::Release);
+    }
+
+    /// Halts: the control thread sends one Stop and goes to `Stopped`, but the run goes on and
+    /// a new [`DaemonHandle::start`] resumes (`vservo ctl stop`).
+    pub fn halt(&self) {
+        self.shared.halt.store(true, Ordering::Release);
+    }
+
+    /// A remote control for other threads (the `vservo ctl` socket).
+    #[must_use]
+    pub fn controller(&self) -> Controller {
+        Controller {
+            shared: self.shared.clone(),
+            link: self.link.clone(),
+        }
+    }
+
+    /// A fuller snapshot than [`DaemonHandle::status`].
+    #[must_use]
+    pub fn snapshot(&self) -> Snapshot {
+        self.controller().snapshot()
+    }
+
+    /// Waits (up to `timeout`) until every thread is up: the control thread has ticked and the
+    /// link has connected or failed its first attempt and is retrying. The moment to tell
+    /// systemd `READY=1`. False on timeout.
+    #[must_use]
+    pub fn wait_ready(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let ticked = self.shared.ticks.load(Ordering::Acquire) > 0;
+            if ticked && self.link.tried.load(Ordering::Acquire) {
+                return true;
+            }
+            if Instant::now() >= deadline || self.is_finished() {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 
     /// Asks for a stop: the control thread sends a Stop and the run ends
@@ -502,13 +754,7 @@ impl DaemonHandle {
     /// A snapshot of the state.
     #[must_use]
     pub fn status(&self) -> Status {
-        Status {
-            state: State::from_code(self.shared.state.load(Ordering::Acquire)),
-            link_up: self.link.up.load(Ordering::Acquire),
-            ticks: self.shared.ticks.load(Ordering::Relaxed),
-            frames_processed: self.shared.processed.load(Ordering::Relaxed),
-            z0_m: f64::from_bits(self.shared.z0_bits.load(Ordering::Relaxed)),
-        }
+        self.controller().status()
     }
 
     /// Whether the control thread has ended (stopped, or the reference is over with

@@ -40,6 +40,9 @@ pub enum DaemonError {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// Another daemon already listens on the control socket.
+    #[error("{}: another vservo daemon is listening on this control socket", .0.display())]
+    SocketInUse(PathBuf),
     /// A daemon thread ended with a panic.
     #[error("the {0} thread panicked")]
     Panicked(&'static str),

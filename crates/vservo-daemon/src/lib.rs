@@ -13,10 +13,14 @@
 //! the link), `replay` and `v4l2` ([`camera`]). Every control tick becomes a telemetry CSV row
 //! written by its own thread ([`telemetry`]). Configuration is strict TOML ([`config`]).
 //!
-//! What it does not (yet): the start gate over a local socket, systemd notify/watchdog and
-//! signal handling are the service layer's job; the hooks are here: [`DaemonHandle::start`],
-//! [`DaemonHandle::stop`], [`DaemonHandle::status`], [`Options::on_tick`] and the
-//! [`State`] machine.
+//! The safety rules live in the control core's [`State`] machine (module [`control`]): idle
+//! until a start, `Lost` (zero velocity within the tick) on a stale measurement or a low POC
+//! peak for N frames, `LinkDown` on link loss, and every resumption needs a new start. The
+//! service layer is here too, for the `vservo run` binary to wire up: the `vservo ctl` socket
+//! ([`ctl`]), the systemd notify protocol ([`notify`]); signal handling and the panic hook are
+//! the binary's. Hooks for other embedders: [`DaemonHandle::start`], [`DaemonHandle::halt`],
+//! [`DaemonHandle::stop`], [`DaemonHandle::controller`], [`DaemonHandle::wait_ready`] and
+//! [`Options::on_tick`].
 //!
 //! The control core is pure (no clock, no threads), so it can be driven in simulated time:
 //!
@@ -75,15 +79,17 @@
 pub mod camera;
 pub mod config;
 pub mod control;
+pub mod ctl;
 mod daemon;
 pub mod error;
 pub mod handoff;
 pub mod link;
+pub mod notify;
 pub mod stats;
 pub mod telemetry;
 pub mod vision;
 
 pub use config::Config;
 pub use control::State;
-pub use daemon::{Daemon, DaemonHandle, Options, Status, Summary, TickHook};
+pub use daemon::{Controller, Daemon, DaemonHandle, Options, Snapshot, Status, Summary, TickHook};
 pub use error::{ConfigError, DaemonError};

@@ -45,6 +45,9 @@ pub struct LinkShared {
     pub states: Mailbox<RobotState>,
     /// Whether the handshake is done and the connection alive.
     pub up: AtomicBool,
+    /// Whether a first connection attempt has finished (handshake done, or failed and a
+    /// retry scheduled): from then on the link is "connected or retrying".
+    pub tried: AtomicBool,
     /// Successful handshakes so far.
     pub connects: AtomicU64,
     /// Messages sent (commands and stops).
@@ -64,6 +67,7 @@ impl Default for LinkShared {
             wake: Notify::new(),
             states: Mailbox::new(),
             up: AtomicBool::new(false),
+            tried: AtomicBool::new(false),
             connects: AtomicU64::new(0),
             sent: AtomicU64::new(0),
             frames: AtomicU64::new(0),
@@ -125,6 +129,7 @@ pub fn run(cfg: &LinkConfig, shared: &LinkShared, frames: Option<&FrameSink>) {
                 Ok(()) => break,
                 Err((handshaken, e)) => {
                     shared.up.store(false, Ordering::Release);
+                    shared.tried.store(true, Ordering::Release);
                     if handshaken {
                         backoff = Duration::from_millis(cfg.reconnect_min_ms);
                     }
@@ -225,6 +230,7 @@ async fn session(
     while shared.outgoing.pop().is_some() {}
     shared.connects.fetch_add(1, Ordering::Relaxed);
     shared.up.store(true, Ordering::Release);
+    shared.tried.store(true, Ordering::Release);
 
     let up = |e: SessionError| (true, e);
     let mut heartbeat = tokio::time::interval(Duration::from_millis(cfg.heartbeat_ms));

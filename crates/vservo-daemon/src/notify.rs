@@ -1,5 +1,11 @@
 //! The systemd notify protocol (`sd_notify`): `READY=1`, `WATCHDOG=1`, `STOPPING=1` as datagrams
-//! to `$NOTIFY_SOCKET`. Without that variable (not under systemd) every call is a no-op.
+//! to `$NOTIFY_SOCKET`. Without that variable (not under systemd) [`Notifier::from_env`] gives
+//! `None` and the caller sends nothing.
+//!
+//! The watchdog is on when `WATCHDOG_USEC` is set and `WATCHDOG_PID` is unset or this
+//! process's id (as `sd_watchdog_enabled`); systemd expects a `WATCHDOG=1` more often than
+//! every `WATCHDOG_USEC`, and [`Notifier::watchdog_interval`] is half of it, as `sd_notify(3)`
+//! recommends.
 
 use std::io;
 use std::os::linux::net::SocketAddrExt;
@@ -29,12 +35,19 @@ impl Notifier {
             Some(name) => SocketAddr::from_abstract_name(name)?,
             None => SocketAddr::from_pathname(&path)?,
         };
+        let for_us = std::env::var("WATCHDOG_PID")
+            .ok()
+            .is_none_or(|pid| pid.trim().parse::<u32>().ok() == Some(std::process::id()));
         let watchdog = std::env::var("WATCHDOG_USEC")
             .ok()
-            .and_then(|v| v.parse::<u64>().ok())
-            .filter(|&us| us > 0)
+            .and_then(|v| v.trim().parse::<u64>().ok())
+            .filter(|&us| us > 0 && for_us)
             .map(Duration::from_micros);
-        Ok(Some(Self { socket: UnixDatagram::unbound()?, addr, watchdog }))
+        Ok(Some(Self {
+            socket: UnixDatagram::unbound()?,
+            addr,
+            watchdog,
+        }))
     }
 
     /// The interval at which [`Notifier::watchdog`] should be called: half of systemd's
@@ -55,7 +68,8 @@ impl Notifier {
         self.send(b"READY=1")
     }
 
-    /// Keep-alive; allocates nothing, so it can be called from the control loop.
+    /// Keep-alive; allocates nothing (one `sendto` to the stored address), so it can be
+    /// called from the control loop.
     ///
     /// # Errors
     /// The datagram could not be sent.
@@ -71,7 +85,7 @@ impl Notifier {
         self.send(b"STOPPING=1")
     }
 
-    /// A one-line status for `systemctl status`.
+    /// A one-line status for `systemctl status` (allocates: not for the control loop).
     ///
     /// # Errors
     /// The datagram could not be sent.

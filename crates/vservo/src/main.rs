@@ -29,6 +29,11 @@ enum Command {
     Run(cmd::run::Args),
     /// Draw a run's telemetry like the paper's Figs. 13/14.
     Plot(cmd::plot::Args),
+    /// Ask a running daemon: status, start or stop (over its control socket).
+    Ctl(cmd::ctl::Args),
+    /// The whole system on loopback: teach, extract, and follow with feedback only,
+    /// feedforward (paper mode) and preview; prints the tracking errors.
+    Demo(cmd::demo::Args),
 }
 
 /// `vservo run`, whose bad-config errors exit with `EX_CONFIG` (78) rather than 1.
@@ -43,14 +48,19 @@ fn run_daemon(args: cmd::run::Args) -> std::process::ExitCode {
 }
 
 fn main() -> std::process::ExitCode {
+    // A panic in any thread aborts the process in every build profile (the daemon must never
+    // run half-alive; systemd restarts it).
+    cmd::run::abort_on_panic();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Ctl(args) => return cmd::ctl::run(&args),
         Command::Register(args) => cmd::register::run(args),
         Command::Bench(args) => cmd::bench::run(args),
         Command::Sim(args) => cmd::sim::run(args),
         Command::Extract(args) => cmd::extract::run(args),
         Command::Run(args) => return run_daemon(args),
         Command::Plot(args) => cmd::plot::run(args),
+        Command::Demo(args) => cmd::demo::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

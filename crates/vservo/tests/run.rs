@@ -1,187 +1,14 @@
 //! `vservo run` end to end: the real `vservo` binary against the real `sim-robot` binary on
 //! loopback with the sim camera (issue 6), plus `--check` and bad-config exit codes.
 
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
-use std::time::{Duration, Instant};
+mod util;
 
-use sim_robot::render::{Camera, Renderer, Texture};
+use std::path::Path;
+use std::process::Command;
+use std::time::Instant;
+
+use util::*;
 use vservo_control::{Pose, geometry};
-use vservo_reference::{ExtractConfig, FrameSource};
-
-const F_PX: f64 = 300.0;
-const SIZE: usize = 256;
-/// sim-robot's default texture seed: the teaching video must show the same plane.
-const TEXTURE_SEED: u64 = 7;
-const KEY: [f64; 4] = [0.0, 0.0, 0.25, 0.0];
-/// Length of the taught motion, s.
-const TEACH_S: f64 = 3.0;
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("vservo-run-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-/// The taught motion: a smooth start-stop move in all four DOF from the key pose.
-fn taught_pose(t: f64) -> Pose {
-    let s = (1.0 - (std::f64::consts::PI * (t / TEACH_S).clamp(0.0, 1.0)).cos()) / 2.0;
-    Pose::new(
-        KEY[0] + 0.015 * s,
-        KEY[1] - 0.010 * s,
-        KEY[2] + 0.010 * s,
-        KEY[3] + 0.10 * s,
-    )
-}
-
-/// The sim-robot binary next to this test's executable (target/<profile>/sim-robot), built
-/// once with `$CARGO build -p sim-robot` if it is not there yet.
-fn sim_robot_bin() -> &'static Path {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let exe = std::env::current_exe().unwrap();
-        // target/<profile>/deps/run-HASH -> target/<profile>/sim-robot
-        let profile_dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
-        let bin = profile_dir.join("sim-robot");
-        if !bin.exists() {
-            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-            let mut cmd = Command::new(cargo);
-            cmd.args(["build", "-p", "sim-robot", "--bin", "sim-robot"]);
-            if profile_dir.file_name().is_some_and(|n| n == "release") {
-                cmd.arg("--release");
-            }
-            let status = cmd.status().expect("cargo runs");
-            assert!(status.success(), "building sim-robot failed");
-        }
-        assert!(bin.exists(), "no sim-robot binary at {}", bin.display());
-        bin
-    })
-}
-
-struct SimRobot {
-    child: Child,
-    addr: String,
-}
-
-impl SimRobot {
-    fn start(pose_log: &Path) -> Self {
-        let pose = format!("{},{},{},{}", KEY[0], KEY[1], KEY[2], KEY[3]);
-        let mut child = Command::new(sim_robot_bin())
-            .args(["--listen", "127.0.0.1:0", "--pose", &pose, "--pose-log"])
-            .arg(pose_log)
-            .args(["--texture-seed", &TEXTURE_SEED.to_string()])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("sim-robot starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .trim()
-            .strip_prefix("sim-robot listening on ")
-            .unwrap_or_else(|| panic!("unexpected sim-robot output {line:?}"))
-            .to_string();
-        Self { child, addr }
-    }
-}
-
-impl Drop for SimRobot {
-    fn drop(&mut self) {
-        // SIGTERM so it flushes the pose log.
-        // The child's pid fits an i32 on Linux.
-        let pid = i32::try_from(self.child.id()).unwrap();
-        Command::new("kill")
-            .args(["-TERM", &pid.to_string()])
-            .status()
-            .ok();
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < deadline {
-            if matches!(self.child.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        self.child.kill().ok();
-        self.child.wait().ok();
-    }
-}
-
-/// Renders the teaching frames with sim-robot's camera model and extracts the reference with
-/// vservo-reference (zero-phase derivative filter). Returns (frames dir, reference file).
-fn teach(dir: &Path) -> (PathBuf, PathBuf) {
-    let frames = dir.join("teach");
-    std::fs::create_dir_all(&frames).unwrap();
-    let camera = Camera {
-        width: SIZE,
-        height: SIZE,
-        focal_px: F_PX,
-        ..Camera::default()
-    };
-    let mut renderer = Renderer::new(camera, Texture::procedural(TEXTURE_SEED), 11);
-    let n = (TEACH_S / 0.125).round() as usize;
-    let mut px = vec![0u8; SIZE * SIZE];
-    for i in 0..=n {
-        let p = taught_pose(i as f64 * 0.125);
-        let pose = vservo_proto::Pose {
-            x: p.x(),
-            y: p.y(),
-            z: p.z(),
-            theta: p.theta(),
-        };
-        renderer.render(&pose, &mut px);
-        image::GrayImage::from_raw(SIZE as u32, SIZE as u32, px.clone())
-            .unwrap()
-            .save(frames.join(format!("f{i:04}.png")))
-            .unwrap();
-    }
-    let mut cfg = ExtractConfig::new(SIZE);
-    cfg.period_s = 0.125;
-    cfg.focal_px = Some(F_PX);
-    cfg.filter = "savitzky-golay:7:2".parse().unwrap();
-    let mut source = FrameSource::open(&frames).unwrap();
-    let extraction = vservo_reference::extract(&mut source, cfg, |_| {}).unwrap();
-    let reference = dir.join("reference.csv");
-    extraction.reference.save(&reference).unwrap();
-    (frames, reference)
-}
-
-fn parse_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header = lines
-        .next()
-        .unwrap()
-        .split(',')
-        .map(str::to_string)
-        .collect();
-    let rows = lines
-        .map(|l| l.split(',').map(str::to_string).collect())
-        .collect();
-    (header, rows)
-}
-
-fn col(header: &[String], name: &str) -> usize {
-    header
-        .iter()
-        .position(|h| h == name)
-        .unwrap_or_else(|| panic!("no column {name}"))
-}
-
-/// The true pose at `t_us`, linearly interpolated in sim-robot's pose log.
-fn pose_at(log: &[(u64, [f64; 4])], t_us: u64) -> Option<Pose> {
-    let i = log.partition_point(|(t, _)| *t < t_us);
-    if i == 0 || i >= log.len() {
-        return None;
-    }
-    let ((ta, a), (tb, b)) = (log[i - 1], log[i]);
-    let w = (t_us - ta) as f64 / (tb - ta).max(1) as f64;
-    let p: Vec<f64> = (0..4).map(|k| a[k] + (b[k] - a[k]) * w).collect();
-    Some(Pose::new(p[0], p[1], p[2], p[3]))
-}
 
 #[test]
 fn follows_a_rendered_reference_with_the_real_binaries() {
@@ -199,12 +26,14 @@ fn follows_a_rendered_reference_with_the_real_binaries() {
              [control]\nmode = \"preview\"\nat-end = \"stop\"\nend-hold-s = 1.0\n\
              [depth]\nmethod = \"given\"\nz0-m = {}\n\
              [link]\nrobot = \"{}\"\n\
-             [telemetry]\npath = \"{}\"\n",
+             [telemetry]\npath = \"{}\"\n\
+             [service]\nctl-socket = \"{}\"\n",
             reference.display(),
             frames.display(),
             KEY[2],
             sim.addr,
-            telemetry.display()
+            telemetry.display(),
+            dir.join("ctl.sock").display()
         ),
     )
     .unwrap();

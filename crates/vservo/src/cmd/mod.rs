@@ -1,6 +1,8 @@
 //! The subcommands of `vservo`, one module each.
 
 pub mod bench;
+pub mod ctl;
+pub mod demo;
 pub mod extract;
 pub mod plot;
 pub mod register;

@@ -1,0 +1,451 @@
+//! Helpers shared by the integration tests that run the real binaries: temp folders, the
+//! sim-robot binary, a rendered teaching video and its reference, CSV and pose-log readers.
+#![allow(dead_code, reason = "each test binary uses a different subset")]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use sim_robot::render::{Camera, Renderer, Texture};
+use vservo_control::Pose;
+use vservo_reference::{ExtractConfig, FrameSource};
+
+pub const F_PX: f64 = 300.0;
+pub const SIZE: usize = 256;
+/// sim-robot's default texture seed: the teaching video must show the same plane.
+pub const TEXTURE_SEED: u64 = 7;
+pub const KEY: [f64; 4] = [0.0, 0.0, 0.25, 0.0];
+/// Length of the taught motion, s.
+pub const TEACH_S: f64 = 3.0;
+
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vservo-test-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The taught motion: a smooth start-stop move in all four DOF from the key pose.
+pub fn taught_pose(t: f64) -> Pose {
+    let s = (1.0 - (std::f64::consts::PI * (t / TEACH_S).clamp(0.0, 1.0)).cos()) / 2.0;
+    Pose::new(
+        KEY[0] + 0.015 * s,
+        KEY[1] - 0.010 * s,
+        KEY[2] + 0.010 * s,
+        KEY[3] + 0.10 * s,
+    )
+}
+
+/// The sim-robot binary next to this test's executable (target/<profile>/sim-robot), built
+/// once with `$CARGO build -p sim-robot` if it is not there yet.
+pub fn sim_robot_bin() -> &'static Path {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let exe = std::env::current_exe().unwrap();
+        // target/<profile>/deps/run-HASH -> target/<profile>/sim-robot
+        let profile_dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
+        let bin = profile_dir.join("sim-robot");
+        if !bin.exists() {
+            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+            let mut cmd = Command::new(cargo);
+            cmd.args(["build", "-p", "sim-robot", "--bin", "sim-robot"]);
+            if profile_dir.file_name().is_some_and(|n| n == "release") {
+                cmd.arg("--release");
+            }
+            let status = cmd.status().expect("cargo runs");
+            assert!(status.success(), "building sim-robot failed");
+        }
+        assert!(bin.exists(), "no sim-robot binary at {}", bin.display());
+        bin
+    })
+}
+
+/// A running sim-robot binary; SIGTERM (pose log flushed) on drop.
+pub struct SimRobot {
+    child: Child,
+    /// Its address, `127.0.0.1:PORT`.
+    pub addr: String,
+}
+
+impl SimRobot {
+    /// sim-robot on a free loopback port at the key pose, logging its true pose.
+    pub fn start(pose_log: &Path) -> Self {
+        Self::start_with(pose_log, "127.0.0.1:0", &[])
+    }
+
+    /// sim-robot listening on `listen` with extra arguments (fault flags).
+    pub fn start_with(pose_log: &Path, listen: &str, extra: &[&str]) -> Self {
+        let pose = format!("{},{},{},{}", KEY[0], KEY[1], KEY[2], KEY[3]);
+        let mut child = Command::new(sim_robot_bin())
+            .args(["--listen", listen, "--pose", &pose, "--pose-log"])
+            .arg(pose_log)
+            .args(["--texture-seed", &TEXTURE_SEED.to_string()])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("sim-robot starts");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("sim-robot listening on ")
+            .unwrap_or_else(|| panic!("unexpected sim-robot output {line:?}"))
+            .to_string();
+        Self { child, addr }
+    }
+
+    /// Kills it at once (SIGKILL: no goodbye on the link, the pose log is lost).
+    pub fn kill(mut self) {
+        self.child.kill().ok();
+        self.child.wait().ok();
+        std::mem::forget(self);
+    }
+}
+
+impl Drop for SimRobot {
+    fn drop(&mut self) {
+        // SIGTERM so it flushes the pose log.
+        // The child's pid fits an i32 on Linux.
+        let pid = i32::try_from(self.child.id()).unwrap();
+        Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status()
+            .ok();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if matches!(self.child.try_wait(), Ok(Some(_))) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.child.kill().ok();
+        self.child.wait().ok();
+    }
+}
+
+/// Renders the teaching frames with sim-robot's camera model and extracts the reference with
+/// vservo-reference (zero-phase derivative filter). Returns (frames dir, reference file).
+pub fn teach(dir: &Path) -> (PathBuf, PathBuf) {
+    let frames = dir.join("teach");
+    std::fs::create_dir_all(&frames).unwrap();
+    let camera = Camera {
+        width: SIZE,
+        height: SIZE,
+        focal_px: F_PX,
+        ..Camera::default()
+    };
+    let mut renderer = Renderer::new(camera, Texture::procedural(TEXTURE_SEED), 11);
+    let n = (TEACH_S / 0.125).round() as usize;
+    let mut px = vec![0u8; SIZE * SIZE];
+    for i in 0..=n {
+        let p = taught_pose(i as f64 * 0.125);
+        let pose = vservo_proto::Pose {
+            x: p.x(),
+            y: p.y(),
+            z: p.z(),
+            theta: p.theta(),
+        };
+        renderer.render(&pose, &mut px);
+        image::GrayImage::from_raw(SIZE as u32, SIZE as u32, px.clone())
+            .unwrap()
+            .save(frames.join(format!("f{i:04}.png")))
+            .unwrap();
+    }
+    let mut cfg = ExtractConfig::new(SIZE);
+    cfg.period_s = 0.125;
+    cfg.focal_px = Some(F_PX);
+    cfg.filter = "savitzky-golay:7:2".parse().unwrap();
+    let mut source = FrameSource::open(&frames).unwrap();
+    let extraction = vservo_reference::extract(&mut source, cfg, |_| {}).unwrap();
+    let reference = dir.join("reference.csv");
+    extraction.reference.save(&reference).unwrap();
+    (frames, reference)
+}
+
+pub fn parse_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    (header, rows)
+}
+
+pub fn col(header: &[String], name: &str) -> usize {
+    header
+        .iter()
+        .position(|h| h == name)
+        .unwrap_or_else(|| panic!("no column {name}"))
+}
+
+/// The true pose at `t_us`, linearly interpolated in sim-robot's pose log.
+pub fn pose_at(log: &[(u64, [f64; 4])], t_us: u64) -> Option<Pose> {
+    let i = log.partition_point(|(t, _)| *t < t_us);
+    if i == 0 || i >= log.len() {
+        return None;
+    }
+    let ((ta, a), (tb, b)) = (log[i - 1], log[i]);
+    let w = (t_us - ta) as f64 / (tb - ta).max(1) as f64;
+    let p: Vec<f64> = (0..4).map(|k| a[k] + (b[k] - a[k]) * w).collect();
+    Some(Pose::new(p[0], p[1], p[2], p[3]))
+}
+
+/// sim-robot's pose log: (t_us, [x, y, z, θ], [vx, vy, vz, ωz], mode).
+pub type PoseRow = (u64, [f64; 4], [f64; 4], String);
+
+/// Reads a pose log written by `sim-robot --pose-log` (after it exited).
+pub fn read_pose_log(path: &Path) -> Vec<PoseRow> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.len() < 10 {
+                return None;
+            }
+            let v = |i: usize| f[i].parse::<f64>().unwrap();
+            Some((
+                f[0].parse().unwrap(),
+                [v(1), v(2), v(3), v(4)],
+                [v(5), v(6), v(7), v(8)],
+                f[9].to_string(),
+            ))
+        })
+        .collect()
+}
+
+/// Polls `cond` every 20 ms until it holds or `timeout` passes; returns whether it held.
+pub fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if cond() {
+            return true;
+        }
+        if Instant::now() >= deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The daemon config the service and safety tests use: the rendered reference and its frames,
+/// the sim camera, a control socket and telemetry in `dir`; `control` and `link` are extra
+/// lines for those sections.
+pub fn write_config(
+    dir: &Path,
+    (frames, reference): &(PathBuf, PathBuf),
+    robot: &str,
+    control: &str,
+    link: &str,
+) -> PathBuf {
+    let config = dir.join("vservo.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[reference]\nfile = \"{}\"\nframes = \"{}\"\n\
+             [camera]\nsource = \"sim\"\nfocal-length-px = {F_PX}\nsize-px = {SIZE}\n\
+             [control]\nmode = \"preview\"\n{control}\n\
+             [depth]\nmethod = \"given\"\nz0-m = {}\n\
+             [link]\nrobot = \"{robot}\"\nreconnect-min-ms = 50\nreconnect-max-ms = 200\n{link}\n\
+             [telemetry]\npath = \"{}\"\n\
+             [service]\nctl-socket = \"{}\"\n",
+            reference.display(),
+            frames.display(),
+            KEY[2],
+            dir.join("telemetry.csv").display(),
+            dir.join("ctl.sock").display()
+        ),
+    )
+    .unwrap();
+    config
+}
+
+/// A running `vservo run` binary; stdout and stderr go to files in its folder.
+pub struct VservoRun {
+    child: Child,
+    /// The folder (config, socket, telemetry, logs).
+    pub dir: PathBuf,
+    /// Its control socket.
+    pub socket: PathBuf,
+}
+
+impl VservoRun {
+    /// `vservo run --config CONFIG` with extra environment variables.
+    pub fn start(dir: &Path, config: &Path, env: &[(&str, &str)]) -> Self {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_vservo"));
+        cmd.args(["run", "--config"])
+            .arg(config)
+            .env("RUST_LOG", "info")
+            .env_remove("NOTIFY_SOCKET")
+            .env_remove("WATCHDOG_USEC")
+            .stdout(std::fs::File::create(dir.join("stdout.txt")).unwrap())
+            .stderr(std::fs::File::create(dir.join("stderr.txt")).unwrap());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let child = cmd.spawn().expect("vservo run starts");
+        Self {
+            child,
+            dir: dir.to_path_buf(),
+            socket: dir.join("ctl.sock"),
+        }
+    }
+
+    /// `vservo ctl ARGS --socket SOCKET`.
+    pub fn ctl(&self, args: &[&str]) -> std::process::Output {
+        ctl(&self.socket, args)
+    }
+
+    /// `vservo ctl status --json`, parsed (`Null` while no daemon answers).
+    pub fn status(&self) -> serde_json::Value {
+        let out = self.ctl(&["status", "--json"]);
+        if !out.status.success() {
+            return serde_json::Value::Null;
+        }
+        serde_json::from_slice(&out.stdout).unwrap()
+    }
+
+    /// Waits until `status` reports `state` (and returns the status), panicking after
+    /// `timeout` with the last status and the daemon's log.
+    pub fn wait_state(&self, state: &str, timeout: Duration) -> serde_json::Value {
+        let mut last = serde_json::Value::Null;
+        if wait_until(timeout, || {
+            last = self.status();
+            last["state"] == state
+        }) {
+            return last;
+        }
+        panic!(
+            "state {state} not reached in {timeout:?}; last status {last}\n{}",
+            self.stderr()
+        );
+    }
+
+    /// Retries `vservo ctl start` until it is accepted (the first frame may still be on its
+    /// way); returns when it was.
+    pub fn start_motion(&self, timeout: Duration) -> Instant {
+        let mut last = None;
+        let ok = wait_until(timeout, || {
+            let out = self.ctl(&["start"]);
+            let ok = out.status.success();
+            last = Some(out);
+            ok
+        });
+        let out = last.unwrap();
+        assert!(
+            ok,
+            "ctl start refused: {}\n{}",
+            String::from_utf8_lossy(&out.stderr),
+            self.stderr()
+        );
+        Instant::now()
+    }
+
+    /// Sends a signal by name (`TERM`, `INT`).
+    pub fn signal(&self, sig: &str) {
+        let status = Command::new("kill")
+            .args([&format!("-{sig}"), &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+
+    /// Waits for the exit (at most `timeout`, then kills it and panics).
+    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            if Instant::now() >= deadline {
+                self.child.kill().ok();
+                panic!(
+                    "vservo run did not exit within {timeout:?}\n{}",
+                    self.stderr()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// What it logged so far.
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(self.dir.join("stderr.txt")).unwrap_or_default()
+    }
+
+    /// The summary line it printed at exit.
+    pub fn summary(&self) -> serde_json::Value {
+        let out = std::fs::read_to_string(self.dir.join("stdout.txt")).unwrap();
+        serde_json::from_str(out.lines().last().expect("no summary"))
+            .unwrap_or_else(|e| panic!("{e}: {out}"))
+    }
+}
+
+impl Drop for VservoRun {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            self.child.kill().ok();
+            self.child.wait().ok();
+        }
+    }
+}
+
+/// `vservo ctl ARGS --socket SOCKET`.
+pub fn ctl(socket: &Path, args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .arg("ctl")
+        .args(args)
+        .arg("--socket")
+        .arg(socket)
+        .output()
+        .unwrap()
+}
+
+/// Telemetry as rows of (column name → text).
+pub struct Telemetry {
+    /// Column names.
+    pub header: Vec<String>,
+    /// The rows.
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Telemetry {
+    /// Reads `dir/telemetry.csv`.
+    pub fn read(dir: &Path) -> Self {
+        let (header, rows) = parse_csv(&dir.join("telemetry.csv"));
+        Self { header, rows }
+    }
+
+    /// A column's text in row `i`.
+    pub fn s(&self, i: usize, name: &str) -> &str {
+        &self.rows[i][col(&self.header, name)]
+    }
+
+    /// A column's number in row `i`.
+    pub fn f(&self, i: usize, name: &str) -> f64 {
+        self.s(i, name).parse().unwrap()
+    }
+
+    /// Index of the first row at or after `from` in `state`.
+    pub fn first(&self, from: usize, state: &str) -> Option<usize> {
+        (from..self.rows.len()).find(|&i| self.s(i, "state") == state)
+    }
+
+    /// Whether row `i` commands a zero velocity.
+    pub fn v_zero(&self, i: usize) -> bool {
+        ["v_x", "v_y", "v_z", "w_z"]
+            .iter()
+            .all(|c| self.f(i, c) == 0.0)
+    }
+}

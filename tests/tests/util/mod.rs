@@ -1,0 +1,350 @@
+//! Shared helpers of the end-to-end tests: the real binaries, a sim-robot child process, a
+//! rendered teaching video with its extracted reference, and the analysis of a run against the
+//! simulator's true pose (DESIGN.md §1).
+#![allow(dead_code, reason = "each test binary uses a different subset")]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use sim_robot::render::{Camera, Renderer, Texture};
+use vservo_control::{Pose, geometry, unwrap_near};
+use vservo_reference::{ExtractConfig, FrameSource, Reference};
+
+/// Focal length of the camera, px (§6 and the bank).
+pub const F_PX: f64 = 300.0;
+/// Image size, px (§6: 256×256).
+pub const SIZE: usize = 256;
+/// sim-robot's default texture seed: the teaching video must show the same plane.
+pub const TEXTURE_SEED: u64 = 7;
+/// Camera and teaching-video period, s (§6.2).
+pub const PERIOD_S: f64 = 0.125;
+
+/// `target/<profile>` of this test executable (`target/<profile>/deps/NAME-HASH`).
+fn profile_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/<test>")
+        .to_path_buf()
+}
+
+/// The workspace's binaries `vservo` and `sim-robot` in this test's profile. The e2e crate is
+/// a different package, so `CARGO_BIN_EXE_*` is not available: the first call runs
+/// `$CARGO build --bin vservo --bin sim-robot` once (a no-op when they are up to date, so a
+/// stale binary is never used), later calls reuse the result.
+pub fn bin(name: &str) -> PathBuf {
+    static BUILT: OnceLock<PathBuf> = OnceLock::new();
+    let dir = BUILT.get_or_init(|| {
+        let dir = profile_dir();
+        let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml");
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.arg("build")
+            .arg("--manifest-path")
+            .arg(&manifest)
+            .args(["--bin", "vservo", "--bin", "sim-robot"]);
+        match dir.file_name().and_then(|n| n.to_str()) {
+            Some("debug") => {}
+            Some("release") => {
+                cmd.arg("--release");
+            }
+            Some(other) => {
+                cmd.args(["--profile", other]);
+            }
+            None => panic!("unexpected target directory {}", dir.display()),
+        }
+        let status = cmd.status().expect("cargo runs");
+        assert!(status.success(), "building vservo and sim-robot failed");
+        dir
+    });
+    let path = dir.join(name);
+    assert!(path.exists(), "no binary at {}", path.display());
+    path
+}
+
+/// A fresh temporary folder for one test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("vservo-e2e-{name}-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The `sim-robot` binary as a child process on a free loopback port, logging its true pose.
+pub struct SimRobot {
+    child: Child,
+    /// `host:port` it listens on.
+    pub addr: String,
+}
+
+impl SimRobot {
+    /// Starts sim-robot at `pose` with `--pose-log pose_log` (defaults otherwise: 125 ms
+    /// camera, 30 ms capture latency, sensor noise 1.5 gray levels, 50 ms actuator lag).
+    pub fn start(pose: &Pose, pose_log: &Path) -> Self {
+        let p = format!("{},{},{},{}", pose.x(), pose.y(), pose.z(), pose.theta());
+        let mut child = Command::new(bin("sim-robot"))
+            .args(["--listen", "127.0.0.1:0", "--pose", &p, "--pose-log"])
+            .arg(pose_log)
+            .args(["--texture-seed", &TEXTURE_SEED.to_string()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("sim-robot starts");
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .trim()
+            .strip_prefix("sim-robot listening on ")
+            .unwrap_or_else(|| panic!("unexpected sim-robot output {line:?}"))
+            .to_string();
+        Self { child, addr }
+    }
+
+    /// Stops it with SIGTERM (so it flushes the pose log) and waits for it.
+    pub fn stop(mut self) {
+        self.terminate();
+    }
+
+    fn terminate(&mut self) {
+        if matches!(self.child.try_wait(), Ok(Some(_))) {
+            return;
+        }
+        let pid = self.child.id().to_string();
+        Command::new("kill").args(["-TERM", &pid]).status().ok();
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if matches!(self.child.try_wait(), Ok(Some(_))) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.child.kill().ok();
+        self.child.wait().ok();
+    }
+}
+
+impl Drop for SimRobot {
+    fn drop(&mut self) {
+        self.terminate();
+    }
+}
+
+/// A teaching video rendered along `motion` (t ↦ pose, from the key pose) with sim-robot's
+/// camera model, saved as `dir/teach/frame_NNNN.png`, and its reference extracted with
+/// vservo-reference (zero-phase Savitzky-Golay derivative), saved as `dir/reference.csv`.
+pub struct Teaching {
+    /// The frames folder.
+    pub frames: PathBuf,
+    /// The reference file.
+    pub reference_file: PathBuf,
+    /// The reference.
+    pub reference: Reference,
+}
+
+/// Renders and extracts a teaching video of `duration_s` (see [`Teaching`]).
+pub fn teach(dir: &Path, duration_s: f64, motion: impl Fn(f64) -> Pose) -> Teaching {
+    let frames = dir.join("teach");
+    std::fs::create_dir_all(&frames).unwrap();
+    let camera = Camera {
+        width: SIZE,
+        height: SIZE,
+        focal_px: F_PX,
+        ..Camera::default()
+    };
+    let mut renderer = Renderer::new(camera, Texture::procedural(TEXTURE_SEED), 11);
+    let n = (duration_s / PERIOD_S).round() as usize;
+    let mut px = vec![0u8; SIZE * SIZE];
+    for i in 0..=n {
+        let p = motion(i as f64 * PERIOD_S);
+        let pose = vservo_proto::Pose {
+            x: p.x(),
+            y: p.y(),
+            z: p.z(),
+            theta: p.theta(),
+        };
+        renderer.render(&pose, &mut px);
+        image::GrayImage::from_raw(SIZE as u32, SIZE as u32, px.clone())
+            .unwrap()
+            .save(frames.join(format!("frame_{i:04}.png")))
+            .unwrap();
+    }
+    let mut cfg = ExtractConfig::new(SIZE);
+    cfg.period_s = PERIOD_S;
+    cfg.focal_px = Some(F_PX);
+    cfg.filter = "savitzky-golay:7:2".parse().unwrap();
+    let mut source = FrameSource::open(&frames).unwrap();
+    let extraction = vservo_reference::extract(&mut source, cfg, |_| {}).unwrap();
+    let reference_file = dir.join("reference.csv");
+    extraction.reference.save(&reference_file).unwrap();
+    Teaching {
+        frames,
+        reference_file,
+        reference: extraction.reference,
+    }
+}
+
+/// A CSV file: header names and rows of fields.
+pub struct Csv {
+    /// Column names.
+    pub header: Vec<String>,
+    /// Rows.
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    /// Reads `path`.
+    pub fn load(path: &Path) -> Self {
+        let text =
+            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .unwrap_or_default()
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect();
+        Self { header, rows }
+    }
+
+    /// Index of column `name`.
+    pub fn col(&self, name: &str) -> usize {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    }
+
+    /// Column `name` of `row` as a number.
+    pub fn num(&self, row: &[String], name: &str) -> f64 {
+        row[self.col(name)].parse().unwrap()
+    }
+}
+
+/// sim-robot's pose log: (t_us, [x, y, z, θ]).
+pub fn pose_log(path: &Path) -> Vec<(u64, [f64; 4])> {
+    let csv = Csv::load(path);
+    let mut log: Vec<(u64, [f64; 4])> = csv
+        .rows
+        .iter()
+        .map(|r| {
+            let v = |i: usize| r[i].parse::<f64>().unwrap();
+            (r[0].parse().unwrap(), [v(1), v(2), v(3), v(4)])
+        })
+        .collect();
+    log.dedup_by_key(|(t, _)| *t);
+    log
+}
+
+/// The true pose at `t_us` (linear interpolation in the pose log); `None` outside it.
+pub fn pose_at(log: &[(u64, [f64; 4])], t_us: f64) -> Option<Pose> {
+    let i = log.partition_point(|(t, _)| (*t as f64) < t_us);
+    if i == 0 || i >= log.len() {
+        return None;
+    }
+    let ((ta, a), (tb, b)) = (log[i - 1], log[i]);
+    let w = (t_us - ta as f64) / (tb - ta) as f64;
+    let p = |k: usize| a[k] + (b[k] - a[k]) * w;
+    Some(Pose::new(p(0), p(1), p(2), p(3)))
+}
+
+/// The true feature of `pose` relative to `key` (DESIGN.md §1), θ unwrapped next to `near`.
+pub fn true_feature(key: &Pose, pose: &Pose, near_theta: f64) -> [f64; 4] {
+    let xi = geometry::feature(key, pose, F_PX);
+    [
+        xi.xi_x(),
+        xi.xi_y(),
+        xi.inv_kappa(),
+        unwrap_near(xi.theta(), near_theta),
+    ]
+}
+
+/// RMS per component (ξx, ξy px; 1/κ; θ rad).
+pub type Rms = [f64; 4];
+
+/// One daemon run analysed against the truth.
+#[derive(Debug, Clone, Copy)]
+pub struct RunAnalysis {
+    /// RMS tracking error `ξ_true(t) − ξ_ref(t)` after the start-up transient.
+    pub tracking_rms: Rms,
+    /// Samples of the tracking error.
+    pub tracking_samples: usize,
+    /// RMS of the daemon's measured ξ_c minus the truth at its capture time.
+    pub measurement_rms: Rms,
+    /// Measurements compared.
+    pub measurements: usize,
+    /// The final Z0 in the telemetry, m.
+    pub z0_m: f64,
+}
+
+/// Analyses a run from its telemetry and sim-robot's pose log: the tracking error every 10 ms
+/// of reference time in `[transient_s, reference end]`, and every distinct measurement ξ_c
+/// against the true feature at its capture time.
+pub fn analyse(
+    telemetry: &Path,
+    pose_log_path: &Path,
+    reference: &Reference,
+    key: &Pose,
+    transient_s: f64,
+) -> RunAnalysis {
+    let tel = Csv::load(telemetry);
+    let log = pose_log(pose_log_path);
+    let state = tel.col("state");
+    let first_running = tel
+        .rows
+        .iter()
+        .find(|r| r[state] == "Running")
+        .expect("the daemon never reached Running");
+    let start_us = tel.num(first_running, "t_us") - tel.num(first_running, "t_ref_s") * 1e6;
+
+    let (mut sq, mut n) = ([0.0f64; 4], 0usize);
+    let steps = ((reference.end() - transient_s) * 100.0).floor() as usize;
+    for k in 0..=steps {
+        let t = transient_s + k as f64 * 0.01;
+        let Some(pose) = pose_at(&log, start_us + t * 1e6) else {
+            continue;
+        };
+        let xi_ref = reference.evaluate(t).xi;
+        let truth = true_feature(key, &pose, xi_ref.theta());
+        for (c, s) in sq.iter_mut().enumerate() {
+            *s += (truth[c] - xi_ref.0[c]).powi(2);
+        }
+        n += 1;
+    }
+    let tracking_rms = sq.map(|s| (s / n.max(1) as f64).sqrt());
+
+    let (mut sq_m, mut m) = ([0.0f64; 4], 0usize);
+    let mut seen = std::collections::BTreeSet::new();
+    let names = ["xi_c_x", "xi_c_y", "xi_c_inv_kappa", "xi_c_theta"];
+    for r in &tel.rows {
+        let capture = tel.num(r, "capture_us");
+        if capture == 0.0 || !seen.insert(capture as u64) {
+            continue;
+        }
+        let Some(pose) = pose_at(&log, capture) else {
+            continue;
+        };
+        let xi_c: Vec<f64> = names.iter().map(|c| tel.num(r, c)).collect();
+        let truth = true_feature(key, &pose, xi_c[3]);
+        for (c, s) in sq_m.iter_mut().enumerate() {
+            *s += (xi_c[c] - truth[c]).powi(2);
+        }
+        m += 1;
+    }
+    let measurement_rms = sq_m.map(|s| (s / m.max(1) as f64).sqrt());
+    let z0_m = tel.num(tel.rows.last().expect("telemetry rows"), "z0_m");
+    RunAnalysis {
+        tracking_rms,
+        tracking_samples: n,
+        measurement_rms,
+        measurements: m,
+        z0_m,
+    }
+}
