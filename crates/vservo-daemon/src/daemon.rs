@@ -6,8 +6,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use tracing::{info, warn};
-use vservo_control::nalgebra::Vector4;
-use vservo_proto::{Stop, Twist, VelocityCommand, now_us};
+use vservo_proto::{Stop, now_us};
 use vservo_reference::Reference;
 
 use crate::camera::{self, FrameSink, Replay, v4l2};
@@ -15,7 +14,7 @@ use crate::config::{CameraSource, Config};
 use crate::control::{Command, ControlCore, LostReason, Measurement, State, TickInput, TickOutput};
 use crate::error::DaemonError;
 use crate::handoff::Mailbox;
-use crate::link::{self, LinkShared, Outgoing};
+use crate::link::{self, LinkShared, Outgoing, velocity_command};
 use crate::stats::{Histogram, Percentiles};
 use crate::telemetry::{TelemetrySink, TelemetryWriter};
 use crate::vision::{ReferenceFrames, VisionStep};
@@ -564,7 +563,7 @@ fn control_loop(
         match out.command {
             Command::Velocity(v) => {
                 seq += 1;
-                link.send(Outgoing::Command(command(seq, now, &v, ttl_ms)));
+                link.send(Outgoing::Command(velocity_command(seq, now, &v, ttl_ms)));
                 if let Some(arrival) = pending_arrival.take() {
                     to_command.record(now_us().saturating_sub(arrival));
                 }
@@ -682,20 +681,6 @@ fn publish_row(shared: &Shared, out: &TickOutput) {
         .theta0_bits
         .store(r.theta0_rad.to_bits(), Ordering::Relaxed);
     shared.measured.store(r.capture_us != 0, Ordering::Relaxed);
-}
-
-fn command(seq: u64, now: u64, v: &Vector4<f64>, ttl_ms: u32) -> VelocityCommand {
-    VelocityCommand {
-        seq,
-        send_time_us: now,
-        twist: Twist {
-            vx: v[0],
-            vy: v[1],
-            vz: v[2],
-            wz: v[3],
-        },
-        ttl_ms,
-    }
 }
 
 impl DaemonHandle {

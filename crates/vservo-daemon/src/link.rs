@@ -17,7 +17,7 @@ use tokio::sync::Notify;
 use tracing::{info, warn};
 use vservo_proto::{
     Decoder, Heartbeat, Hello, Message, PROTOCOL_VERSION, RobotLimits, RobotState, Role, Stop,
-    VelocityCommand, encode, now_us,
+    Twist, VelocityCommand, encode, now_us,
 };
 
 use crate::camera::FrameSink;
@@ -319,4 +319,25 @@ async fn session(
 #[must_use]
 pub fn shared() -> Arc<LinkShared> {
     Arc::new(LinkShared::default())
+}
+
+/// The wire command for the velocity `v = (vx, vy, vz, ωz)` (m/s, rad/s) of a control tick.
+#[must_use]
+pub fn velocity_command(
+    seq: u64,
+    send_time_us: u64,
+    v: &vservo_control::nalgebra::Vector4<f64>,
+    ttl_ms: u32,
+) -> VelocityCommand {
+    VelocityCommand {
+        seq,
+        send_time_us,
+        twist: Twist {
+            vx: v[0],
+            vy: v[1],
+            vz: v[2],
+            wz: v[3],
+        },
+        ttl_ms,
+    }
 }

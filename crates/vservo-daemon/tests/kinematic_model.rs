@@ -13,7 +13,8 @@ use sim_robot::kinematics::{Robot, RobotParams};
 use vservo_control::{Feature, Jacobian, Pose, geometry};
 use vservo_daemon::config::Config;
 use vservo_daemon::control::{Command, ControlCore, Measurement, TickInput};
-use vservo_proto::{RobotLimits, Twist, VelocityCommand};
+use vservo_daemon::link::velocity_command;
+use vservo_proto::RobotLimits;
 use vservo_reference::{Metadata, Reference, Sample};
 
 const F_PX: f64 = 300.0;
@@ -128,17 +129,7 @@ fn run_with(control: &str, depth: &str) -> (f64, f64) {
             robot_state,
         });
         if let Command::Velocity(v) = out.command {
-            let cmd = VelocityCommand {
-                seq: k,
-                send_time_us: now,
-                twist: Twist {
-                    vx: v[0],
-                    vy: v[1],
-                    vz: v[2],
-                    wz: v[3],
-                },
-                ttl_ms: 1000,
-            };
+            let cmd = velocity_command(k, now, &v, 1000);
             robot.command(&cmd, k as f64 * 1e-3);
         }
         // The core starts its reference clock on the tick it enters Running.

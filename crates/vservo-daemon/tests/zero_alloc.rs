@@ -10,10 +10,10 @@ use vservo_control::{Feature, geometry};
 use vservo_daemon::Config;
 use vservo_daemon::control::{Command, ControlCore, Measurement, TickInput};
 use vservo_daemon::handoff::Mailbox;
-use vservo_daemon::link::{LinkShared, Outgoing};
+use vservo_daemon::link::{LinkShared, Outgoing, velocity_command};
 use vservo_daemon::telemetry::TelemetrySink;
 use vservo_daemon::vision::{Frame, ReferenceFrames, VisionStep};
-use vservo_proto::{Pose as WirePose, RobotState, Twist, VelocityCommand};
+use vservo_proto::{Pose as WirePose, RobotState};
 use vservo_reference::{Metadata, Reference, Sample};
 
 struct Counting;
@@ -154,17 +154,7 @@ fn control_tick_allocates_nothing_after_start_up() {
                 robot_state: states.take(),
             });
             if let Command::Velocity(v) = out.command {
-                link.send(Outgoing::Command(VelocityCommand {
-                    seq: k,
-                    send_time_us: now,
-                    twist: Twist {
-                        vx: v[0],
-                        vy: v[1],
-                        vz: v[2],
-                        wz: v[3],
-                    },
-                    ttl_ms: 200,
-                }));
+                link.send(Outgoing::Command(velocity_command(k, now, &v, 200)));
             }
             telemetry.push(out.row);
             // Keep the link queue from filling (the link thread drains it in the daemon).
