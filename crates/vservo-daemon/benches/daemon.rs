@@ -14,47 +14,17 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use sim_robot::render::{Camera, Renderer, Texture};
-use vservo_control::{Feature, geometry};
 use vservo_daemon::Config;
 use vservo_daemon::control::{Command, ControlCore, Measurement, TickInput};
 use vservo_daemon::handoff::Mailbox;
 use vservo_daemon::vision::{Frame, ReferenceFrames, VisionStep};
-use vservo_proto::{Pose as WirePose, now_us};
-use vservo_reference::{Metadata, Reference, Sample};
+use vservo_proto::now_us;
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+use common::{F_PX, pose, reference, wire};
 
 const SIZE: usize = 256;
-const F_PX: f64 = 300.0;
-const KEY: vservo_control::Pose = vservo_control::Pose::new(0.0, 0.0, 0.25, 0.0);
-
-fn pose(t: f64) -> vservo_control::Pose {
-    vservo_control::Pose::new(0.004 * t, -0.002 * t, 0.25 + 0.001 * t, 0.01 * t)
-}
-
-fn wire(p: &vservo_control::Pose) -> WirePose {
-    WirePose {
-        x: p.x(),
-        y: p.y(),
-        z: p.z(),
-        theta: p.theta(),
-    }
-}
-
-fn reference(n: usize) -> Reference {
-    let samples = (0..n)
-        .map(|i| {
-            let t = i as f64 * 0.125;
-            Sample {
-                t,
-                xi: geometry::feature(&KEY, &pose(t), F_PX),
-                dxi: Feature::new(4.8, -2.4, 0.004, -0.01),
-                peak: 1.0,
-                relay: 0,
-                interpolated: false,
-            }
-        })
-        .collect();
-    Reference::new(Metadata::new(SIZE, SIZE, 0.125), samples).unwrap()
-}
 
 fn report(name: &str, mut us: Vec<f64>) {
     us.sort_by(f64::total_cmp);
@@ -88,7 +58,7 @@ fn capture_to_command(c: &mut Criterion) {
             px
         })
         .collect();
-    let reference = Arc::new(reference(n_ref));
+    let reference = Arc::new(reference(n_ref, SIZE));
     let cfg = Config::parse(
         "[reference]\nfile = \"r.csv\"\n[control]\nmode = \"preview\"\n",
         "bench",

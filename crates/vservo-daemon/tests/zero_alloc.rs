@@ -6,15 +6,17 @@ use std::cell::Cell;
 use std::sync::Arc;
 
 use sim_robot::render::{Camera, Renderer, Texture};
-use vservo_control::{Feature, geometry};
+use vservo_control::geometry;
 use vservo_daemon::Config;
 use vservo_daemon::control::{Command, ControlCore, Measurement, TickInput};
 use vservo_daemon::handoff::Mailbox;
 use vservo_daemon::link::{LinkShared, Outgoing, velocity_command};
 use vservo_daemon::telemetry::TelemetrySink;
 use vservo_daemon::vision::{Frame, ReferenceFrames, VisionStep};
-use vservo_proto::{Pose as WirePose, RobotState};
-use vservo_reference::{Metadata, Reference, Sample};
+use vservo_proto::RobotState;
+
+mod common;
+use common::{F_PX, KEY, pose, reference, wire};
 
 struct Counting;
 
@@ -63,38 +65,6 @@ fn allocations(f: impl FnOnce()) -> u64 {
 }
 
 const SIZE: usize = 128;
-const F_PX: f64 = 300.0;
-const KEY: vservo_control::Pose = vservo_control::Pose::new(0.0, 0.0, 0.25, 0.0);
-
-fn pose(t: f64) -> vservo_control::Pose {
-    vservo_control::Pose::new(0.004 * t, -0.002 * t, 0.25 + 0.001 * t, 0.01 * t)
-}
-
-fn wire(p: &vservo_control::Pose) -> WirePose {
-    WirePose {
-        x: p.x(),
-        y: p.y(),
-        z: p.z(),
-        theta: p.theta(),
-    }
-}
-
-fn reference(n: usize) -> Reference {
-    let samples = (0..n)
-        .map(|i| {
-            let t = i as f64 * 0.125;
-            Sample {
-                t,
-                xi: geometry::feature(&KEY, &pose(t), F_PX),
-                dxi: Feature::new(4.8, -2.4, 0.004, -0.01),
-                peak: 1.0,
-                relay: 0,
-                interpolated: false,
-            }
-        })
-        .collect();
-    Reference::new(Metadata::new(SIZE, SIZE, 0.125), samples).unwrap()
-}
 
 fn config(extra: &str) -> Config {
     Config::parse(
@@ -116,7 +86,7 @@ fn the_counter_sees_an_allocation() {
 fn control_tick_allocates_nothing_after_start_up() {
     for mode in ["preview", "paper"] {
         let cfg = config(&format!("[control]\nmode = \"{mode}\"\n"));
-        let mut core = ControlCore::new(&cfg, Arc::new(reference(80))).unwrap();
+        let mut core = ControlCore::new(&cfg, Arc::new(reference(80, SIZE))).unwrap();
         let measurements = Mailbox::<Measurement>::new();
         let states = Mailbox::<RobotState>::new();
         let link = LinkShared::default();
@@ -192,7 +162,7 @@ fn vision_step_allocates_nothing_after_start_up() {
     }
     let frames = ReferenceFrames::new(SIZE, images).unwrap();
     let cfg = config("");
-    let mut step = VisionStep::new(&cfg, Arc::new(reference(n_ref)), Some(frames)).unwrap();
+    let mut step = VisionStep::new(&cfg, Arc::new(reference(n_ref, SIZE)), Some(frames)).unwrap();
     // Camera frames a little off the reference poses, at times between reference frames.
     let camera_frames: Vec<(f64, Frame)> = (0..20)
         .map(|i| {
