@@ -539,6 +539,8 @@ fn control_loop(
     let mut seq = 0u64;
     let mut pending_arrival: Option<u64> = None;
     let mut prev_state = core.state();
+    // Whether the link has ever been up: before that, LinkDown is "waiting", not a loss.
+    let mut link_seen = false;
     let mut next = Instant::now();
     loop {
         if shared.halt.swap(false, Ordering::AcqRel) {
@@ -551,6 +553,7 @@ fn control_loop(
             pending_arrival = Some(m.arrival_us);
         }
         let link_up = link.up.load(Ordering::Acquire);
+        link_seen |= link_up;
         let input = TickInput {
             now_us: now,
             link_up,
@@ -575,7 +578,7 @@ fn control_loop(
             Command::None => {}
         }
         if out.state != prev_state {
-            log_transition(prev_state, core, link_up);
+            log_transition(prev_state, core, link_up, link_seen);
             publish_lost(shared, core.lost_reason());
             prev_state = out.state;
         }
@@ -626,7 +629,7 @@ fn control_loop(
 
 /// Logs a state change: the safety stops (`Lost`, `LinkDown`) as warnings with the reason.
 #[cold]
-fn log_transition(from: State, core: &ControlCore, link_up: bool) {
+fn log_transition(from: State, core: &ControlCore, link_up: bool, link_seen: bool) {
     let (from, to) = (from.as_str(), core.state());
     match to {
         State::Lost => match core.lost_reason() {
@@ -636,6 +639,9 @@ fn log_transition(from: State, core: &ControlCore, link_up: bool) {
             ),
             None => warn!("state {from} -> Lost; zero velocity until a new start"),
         },
+        State::LinkDown if !link_seen => {
+            info!("state {from} -> LinkDown: waiting for the robot link");
+        }
         State::LinkDown => warn!(
             "state {from} -> LinkDown: robot link lost; no commands until it is back and a new \
              start"
