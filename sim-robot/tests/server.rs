@@ -1,14 +1,12 @@
 //! The real `sim-robot` binary on loopback: kinematics, watchdog, camera stream, one controller
 //! at a time, and bad input.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
+use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use vservo_proto::{
-    Decoder, Hello, Message, Mode, PROTOCOL_VERSION, RejectCode, RobotLimits, RobotState, Role,
-    Twist, VelocityCommand, encode, now_us,
+    Hello, Message, Mode, RejectCode, RobotLimits, Role, Twist, VelocityCommand, encode, now_us,
 };
 
 /// A running sim-robot, killed on drop.
@@ -46,110 +44,12 @@ impl Drop for Sim {
     }
 }
 
-/// A blocking test client.
-struct Client {
-    stream: TcpStream,
-    buf: Vec<u8>,
-    decoder: Decoder,
-}
+#[path = "../../tests/tests/util/wire.rs"]
+mod wire;
+use wire::Peer as Client;
 
-impl Client {
-    fn connect(addr: &str) -> Self {
-        let stream = TcpStream::connect(addr).unwrap();
-        stream
-            .set_read_timeout(Some(Duration::from_millis(50)))
-            .unwrap();
-        stream.set_nodelay(true).unwrap();
-        Self {
-            stream,
-            buf: Vec::new(),
-            decoder: Decoder::default(),
-        }
-    }
-
-    fn send(&mut self, msg: &Message) {
-        let mut out = Vec::new();
-        encode(msg, &mut out).unwrap();
-        self.stream.write_all(&out).unwrap();
-    }
-
-    fn send_raw(&mut self, bytes: &[u8]) {
-        self.stream.write_all(bytes).unwrap();
-    }
-
-    /// The next message, `None` on timeout, `Err` when the server closed the connection.
-    fn recv(&mut self, timeout: Duration) -> Result<Option<Message>, String> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some((msg, used)) = self.decoder.decode(&self.buf).map_err(|e| e.to_string())? {
-                self.buf.drain(..used);
-                return Ok(Some(msg));
-            }
-            if Instant::now() > deadline {
-                return Ok(None);
-            }
-            let mut chunk = [0u8; 65536];
-            match self.stream.read(&mut chunk) {
-                Ok(0) => return Err("closed".into()),
-                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) => {}
-                Err(e) => return Err(e.to_string()),
-            }
-        }
-    }
-
-    fn hello(&mut self) -> Hello {
-        self.send(&Message::Hello(Hello {
-            protocol_version: PROTOCOL_VERSION,
-            role: Role::Controller,
-            peer_name: "test".into(),
-            limits: RobotLimits::default(),
-        }));
-        match self.recv(Duration::from_secs(5)) {
-            Ok(Some(Message::Hello(h))) => h,
-            other => panic!("expected the robot's Hello, got {other:?}"),
-        }
-    }
-
-    /// Messages until the server closes (or 3 s pass).
-    fn drain_until_closed(&mut self) -> (Vec<Message>, bool) {
-        let mut msgs = Vec::new();
-        let deadline = Instant::now() + Duration::from_secs(3);
-        while Instant::now() < deadline {
-            match self.recv(Duration::from_millis(100)) {
-                Ok(Some(m)) => msgs.push(m),
-                Ok(None) => {}
-                Err(_) => return (msgs, true),
-            }
-        }
-        (msgs, false)
-    }
-
-    /// A state sampled after this call: older buffered ones are skipped.
-    fn latest_state(&mut self) -> RobotState {
-        let asked = now_us();
-        loop {
-            let s = self.next_state();
-            if s.time_us >= asked {
-                return s;
-            }
-        }
-    }
-
-    fn next_state(&mut self) -> RobotState {
-        let deadline = Instant::now() + Duration::from_secs(2);
-        while Instant::now() < deadline {
-            if let Ok(Some(Message::State(s))) = self.recv(Duration::from_millis(100)) {
-                return s;
-            }
-        }
-        panic!("no state within 2 s");
-    }
-}
+#[path = "../../tests/tests/util/procfs.rs"]
+mod procfs;
 
 #[test]
 fn constant_velocity_moves_the_pose_by_v_t_then_the_watchdog_stops() {
@@ -268,7 +168,7 @@ fn a_second_controller_is_refused_and_the_first_is_unaffected() {
         other => panic!("expected a Busy reject, got {other:?}"),
     }
     assert!(
-        second.drain_until_closed().1,
+        second.drain_until_closed(Duration::from_secs(3)).1,
         "the second connection is closed"
     );
     first.next_state();
@@ -283,7 +183,7 @@ fn bad_input_closes_and_server_survives(addr: &str, bytes: &[u8], half_close: bo
     if half_close {
         c.stream.shutdown(std::net::Shutdown::Write).unwrap();
     }
-    let (msgs, closed) = c.drain_until_closed();
+    let (msgs, closed) = c.drain_until_closed(Duration::from_secs(3));
     assert!(closed, "{what}: connection not closed");
     assert!(
         msgs.iter()
@@ -320,6 +220,18 @@ fn bad_input_gives_a_typed_error_and_the_server_keeps_serving() {
     bad[8..12].copy_from_slice(&(10u32 << 20).to_le_bytes());
     bad_input_closes_and_server_survives(&sim.addr, &bad[..16], false, "oversize length");
 
+    // A header claiming 4 GiB: refused from the header alone, nothing allocated for it.
+    let pid = sim.child.id();
+    let (_, peak_before) = procfs::memory_kib(pid);
+    let mut bad = good.clone();
+    bad[8..12].copy_from_slice(&u32::MAX.to_le_bytes());
+    bad_input_closes_and_server_survives(&sim.addr, &bad[..16], false, "4 GiB length");
+    let (_, peak_after) = procfs::memory_kib(pid);
+    assert!(
+        peak_after.saturating_sub(peak_before) < 16 << 10,
+        "sim-robot's peak memory grew from {peak_before} to {peak_after} KiB"
+    );
+
     let mut bad = good.clone();
     bad[30] ^= 0xff;
     bad_input_closes_and_server_survives(&sim.addr, &bad, false, "bad CRC");
@@ -349,5 +261,5 @@ fn bad_input_gives_a_typed_error_and_the_server_keeps_serving() {
         Ok(Some(Message::Reject(r))) => assert_eq!(r.code, RejectCode::VersionMismatch),
         other => panic!("expected VersionMismatch, got {other:?}"),
     }
-    assert!(c.drain_until_closed().1);
+    assert!(c.drain_until_closed(Duration::from_secs(3)).1);
 }

@@ -138,6 +138,11 @@ pub struct VisionConfig {
     pub min_peak: f64,
     /// Gauss-Newton refinement steps after POC (vservo-vision). Default 3.
     pub refine_iterations: usize,
+    /// Fault injection for tests and diagnostics, s, 0..=10: the vision thread sleeps this
+    /// long after each registration before publishing it, as if the vision step were that
+    /// much slower (an overload test: frames are skipped and counted, the control thread keeps
+    /// its rate). Never set it on a robot. Default 0.
+    pub extra_delay_s: f64,
 }
 
 impl Default for VisionConfig {
@@ -147,6 +152,7 @@ impl Default for VisionConfig {
             key_fallback_peak: 0.3,
             min_peak: 0.05,
             refine_iterations: 3,
+            extra_delay_s: 0.0,
         }
     }
 }
@@ -542,6 +548,13 @@ impl Config {
                 "[0, 20]",
             ));
         }
+        check(
+            "vision.extra-delay-s",
+            v.extra_delay_s,
+            0.0,
+            10.0,
+            "[0, 10] s",
+        )?;
         let k = &self.control;
         check("control.period-s", k.period_s, 0.001, 1.0, "[0.001, 1] s")?;
         check("control.lambda", k.lambda, 0.0, 100.0, "[0, 100] 1/s")?;
@@ -807,6 +820,23 @@ mod tests {
             err.contains("control.period-s") && err.contains("[0.001, 1]"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn vision_extra_delay_defaults_to_zero_and_is_range_checked() {
+        let cfg = Config::parse(MINIMAL, "t").unwrap();
+        assert!(cfg.vision.extra_delay_s.abs() < f64::EPSILON);
+        let text = format!("{MINIMAL}[vision]\nextra-delay-s = 0.2\n");
+        let cfg = Config::parse(&text, "t").unwrap();
+        assert!((cfg.vision.extra_delay_s - 0.2).abs() < 1e-12);
+        for bad in ["-0.1", "11.0", "nan"] {
+            let text = format!("{MINIMAL}[vision]\nextra-delay-s = {bad}\n");
+            let err = Config::parse(&text, "t").unwrap_err().to_string();
+            assert!(
+                err.contains("vision.extra-delay-s") && err.contains("[0, 10] s"),
+                "{bad}: {err}"
+            );
+        }
     }
 
     #[test]

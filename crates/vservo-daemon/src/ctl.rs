@@ -15,7 +15,9 @@
 //!   "error":{"xi_x":px,"xi_y":px,"inv_kappa":..,"theta":rad},"xi_c":{same keys},"peak":..,
 //!   "relay":n,"measured":bool,"z0_m":m,"theta0_rad":rad,"t_ref_s":s,"ticks":n,
 //!   "frames_processed":n,"can_start":bool,"lost":null|{"reason":"low-peak"|"stale",
-//!   "text":..}}` — `error` is ξ_c − ξ_ref of the newest measurement (θ wrapped).
+//!   "text":..},"frames_received":n,"frames_skipped":n,"vision_errors":n}` — `error` is
+//!   ξ_c − ξ_ref of the newest measurement (θ wrapped); `frames_skipped` counts frames
+//!   replaced before the vision thread got to them (vision slower than the camera).
 //! - `start`: opens the start gate and waits (up to 0.5 s) for the control thread to act;
 //!   `ok` is true when the state is then `Running`, otherwise `error` says why (link down,
 //!   no fresh measurement with a good peak, stopped for good).
@@ -186,7 +188,14 @@ fn serve_one(stream: UnixStream, ctl: &Controller) -> std::io::Result<()> {
 #[must_use]
 pub fn respond(request: &str, ctl: &Controller) -> Value {
     match request {
-        "status" => status_json(&ctl.snapshot()),
+        "status" => {
+            let mut v = status_json(&ctl.snapshot());
+            let f = ctl.frames();
+            v["frames_received"] = f.received.into();
+            v["frames_skipped"] = f.skipped.into();
+            v["vision_errors"] = f.vision_errors.into();
+            v
+        }
         "start" => {
             if ctl.status().state != State::Running {
                 ctl.start();

@@ -154,6 +154,20 @@ pub struct Snapshot {
     pub stopped_for_good: bool,
 }
 
+/// Camera frame counters so far, for `vservo ctl status` ([`Controller::frames`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameCounts {
+    /// Frames handed to the vision thread.
+    pub received: u64,
+    /// Frames registered.
+    pub processed: u64,
+    /// Frames replaced before the vision thread got to them: the vision step was slower than
+    /// the camera (see `vision.extra-delay-s` to provoke it).
+    pub skipped: u64,
+    /// Frames that could not be registered.
+    pub vision_errors: u64,
+}
+
 /// A snapshot for status displays.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Status {
@@ -185,6 +199,7 @@ struct ControlReport {
 pub struct Controller {
     shared: Arc<Shared>,
     link: Arc<LinkShared>,
+    frames: Arc<FrameSink>,
 }
 
 impl Controller {
@@ -212,6 +227,17 @@ impl Controller {
             ticks: self.shared.ticks.load(Ordering::Relaxed),
             frames_processed: self.shared.processed.load(Ordering::Relaxed),
             z0_m: f64::from_bits(self.shared.z0_bits.load(Ordering::Relaxed)),
+        }
+    }
+
+    /// The camera frame counters so far.
+    #[must_use]
+    pub fn frames(&self) -> FrameCounts {
+        FrameCounts {
+            received: self.frames.published(),
+            processed: self.shared.processed.load(Ordering::Relaxed),
+            skipped: self.frames.skipped(),
+            vision_errors: self.shared.vision_errors.load(Ordering::Relaxed),
         }
     }
 
@@ -419,9 +445,17 @@ impl Daemon {
         {
             let (shared, sink) = (shared.clone(), frames.clone());
             let (prio, period_s) = (cfg.realtime.vision_priority, cfg.camera.period_s);
+            let extra_delay = Duration::from_secs_f64(cfg.vision.extra_delay_s);
+            if !extra_delay.is_zero() {
+                warn!(
+                    "vision.extra-delay-s = {} s: every registration is delayed on purpose \
+                     (fault injection; not for a robot)",
+                    cfg.vision.extra_delay_s
+                );
+            }
             let vision = spawn("vision", move || {
                 set_priority("vision", prio);
-                vision_loop(&mut step, &shared, &sink, period_s);
+                vision_loop(&mut step, &shared, &sink, period_s, extra_delay);
             })?;
             frames.set_consumer(vision.thread().clone());
             others.push(("vision", vision));
@@ -485,7 +519,13 @@ impl Daemon {
     }
 }
 
-fn vision_loop(step: &mut VisionStep, shared: &Shared, frames: &FrameSink, period_s: f64) {
+fn vision_loop(
+    step: &mut VisionStep,
+    shared: &Shared,
+    frames: &FrameSink,
+    period_s: f64,
+    extra_delay: Duration,
+) {
     while !shared.quit.load(Ordering::Acquire) {
         let Some(frame) = frames.take() else {
             std::thread::park_timeout(Duration::from_millis(20));
@@ -502,7 +542,12 @@ fn vision_loop(step: &mut VisionStep, shared: &Shared, frames: &FrameSink, perio
             Ok(false) => {}
             Err(e) => warn!("cannot use the first frame as the key: {e}"),
         }
-        match step.process(&frame, t_ref) {
+        let result = step.process(&frame, t_ref);
+        if !extra_delay.is_zero() {
+            // `vision.extra-delay-s`: a slower vision step, for overload tests.
+            std::thread::sleep(extra_delay);
+        }
+        match result {
             Ok(mut m) => {
                 m.published_us = now_us();
                 shared.measurements.publish(m);
@@ -709,6 +754,7 @@ impl DaemonHandle {
         Controller {
             shared: self.shared.clone(),
             link: self.link.clone(),
+            frames: self.frames.clone(),
         }
     }
 

@@ -91,5 +91,7 @@ pub mod vision;
 
 pub use config::Config;
 pub use control::State;
-pub use daemon::{Controller, Daemon, DaemonHandle, Options, Snapshot, Status, Summary, TickHook};
+pub use daemon::{
+    Controller, Daemon, DaemonHandle, FrameCounts, Options, Snapshot, Status, Summary, TickHook,
+};
 pub use error::{ConfigError, DaemonError};

@@ -107,6 +107,17 @@ enum SessionError {
     Handshake(String),
     #[error("robot closed the connection")]
     Closed,
+    #[error("robot closed the connection in the middle of a frame ({0} bytes of it received)")]
+    Truncated(usize),
+}
+
+/// [`SessionError::Closed`], or [`SessionError::Truncated`] when part of a frame is buffered.
+fn closed(buffered: usize) -> SessionError {
+    if buffered == 0 {
+        SessionError::Closed
+    } else {
+        SessionError::Truncated(buffered)
+    }
 }
 
 /// Runs the link until [`LinkShared::shutdown`]; call on a dedicated thread.
@@ -157,7 +168,7 @@ async fn read_one(
             return Ok(msg);
         }
         if rd.read_buf(buf).await? == 0 {
-            return Err(SessionError::Closed);
+            return Err(closed(buf.len()));
         }
     }
 }
@@ -268,7 +279,7 @@ async fn session(
             }
             read = rd.read_buf(&mut buf) => {
                 if read.map_err(|e| up(e.into()))? == 0 {
-                    return Err(up(SessionError::Closed));
+                    return Err(up(closed(buf.len())));
                 }
                 while let Some((msg, used)) = decoder.decode(&buf).map_err(|e| up(e.into()))? {
                     buf.drain(..used);

@@ -32,7 +32,14 @@ fn assert_status_shape(v: &Value) {
     for key in ["peak", "z0_m", "theta0_rad", "t_ref_s"] {
         assert!(v[key].is_f64(), "{key}: {v}");
     }
-    for key in ["relay", "ticks", "frames_processed"] {
+    for key in [
+        "relay",
+        "ticks",
+        "frames_processed",
+        "frames_received",
+        "frames_skipped",
+        "vision_errors",
+    ] {
         assert!(v[key].is_u64(), "{key}: {v}");
     }
     assert!(

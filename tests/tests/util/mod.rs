@@ -22,6 +22,20 @@ pub const TEXTURE_SEED: u64 = 7;
 /// Camera and teaching-video period, s (§6.2).
 pub const PERIOD_S: f64 = 0.125;
 
+mod procfs;
+mod vservo_run;
+pub mod wire;
+
+#[allow(unused_imports, reason = "each test binary uses a different subset")]
+pub use procfs::memory_kib;
+#[allow(unused_imports, reason = "each test binary uses a different subset")]
+pub use vservo_run::{VservoRun, ctl, wait_until};
+
+/// The `vservo` binary under test, for [`vservo_run`].
+fn vservo_bin() -> PathBuf {
+    bin("vservo")
+}
+
 /// `target/<profile>` of this test executable (`target/<profile>/deps/NAME-HASH`).
 fn profile_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("the test executable's path");
@@ -84,11 +98,17 @@ impl SimRobot {
     /// Starts sim-robot at `pose` with `--pose-log pose_log` (defaults otherwise: 125 ms
     /// camera, 30 ms capture latency, sensor noise 1.5 gray levels, 50 ms actuator lag).
     pub fn start(pose: &Pose, pose_log: &Path) -> Self {
+        Self::start_with(pose, pose_log, "127.0.0.1:0", &[])
+    }
+
+    /// As [`SimRobot::start`], listening on `listen`, with extra arguments (fault flags).
+    pub fn start_with(pose: &Pose, pose_log: &Path, listen: &str, extra: &[&str]) -> Self {
         let p = format!("{},{},{},{}", pose.x(), pose.y(), pose.z(), pose.theta());
         let mut child = Command::new(bin("sim-robot"))
-            .args(["--listen", "127.0.0.1:0", "--pose", &p, "--pose-log"])
+            .args(["--listen", listen, "--pose", &p, "--pose-log"])
             .arg(pose_log)
             .args(["--texture-seed", &TEXTURE_SEED.to_string()])
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -103,6 +123,11 @@ impl SimRobot {
             .unwrap_or_else(|| panic!("unexpected sim-robot output {line:?}"))
             .to_string();
         Self { child, addr }
+    }
+
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
     }
 
     /// Stops it with SIGTERM (so it flushes the pose log) and waits for it.
@@ -347,4 +372,62 @@ pub fn analyse(
         measurements: m,
         z0_m,
     }
+}
+
+/// A reference that holds the key pose (ξ = identity, dξ/dt = 0) for 1 s, saved as
+/// `dir/hold.csv`. With `control.at-end = "hold"` and no `reference.frames` (the key is the
+/// first camera frame) the daemon servoes on the key for as long as it runs: a stationary
+/// workload (a registration per camera frame, every control tick, telemetry, the link).
+pub fn hold_reference(dir: &Path) -> PathBuf {
+    use vservo_reference::{Metadata, Sample};
+    let samples = (0..=8)
+        .map(|i| Sample {
+            t: f64::from(i) * PERIOD_S,
+            xi: vservo_control::Feature::KEY,
+            dxi: vservo_control::Feature::new(0.0, 0.0, 0.0, 0.0),
+            peak: 1.0,
+            relay: 0,
+            interpolated: false,
+        })
+        .collect();
+    let reference = Reference::new(Metadata::new(SIZE, SIZE, PERIOD_S), samples).unwrap();
+    let path = dir.join("hold.csv");
+    reference.save(&path).unwrap();
+    path
+}
+
+/// A `vservo run` configuration in `dir/vservo.toml` for the fault and soak tests: the
+/// `reference` file without frames, the sim camera, preview mode at 1 kHz, `Z0` given,
+/// `start = "immediate"`, `at-end = "hold"`, a fast reconnect, normal scheduling, telemetry in
+/// `dir/telemetry.csv` and the control socket `dir/ctl.sock` (where [`VservoRun`] expects
+/// them); `vision` and `control` are extra lines for those sections.
+pub fn fault_config(
+    dir: &Path,
+    reference: &Path,
+    robot: &str,
+    vision: &str,
+    control: &str,
+) -> PathBuf {
+    let config = dir.join("vservo.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[reference]\nfile = \"{}\"\n\
+             [camera]\nsource = \"sim\"\nperiod-s = {PERIOD_S}\nfocal-length-px = {F_PX}\n\
+             size-px = {SIZE}\n\
+             [vision]\n{vision}\n\
+             [control]\nmode = \"preview\"\nperiod-s = 0.001\nstart = \"immediate\"\n\
+             at-end = \"hold\"\n{control}\n\
+             [depth]\nmethod = \"given\"\nz0-m = 0.25\n\
+             [link]\nrobot = \"{robot}\"\nreconnect-min-ms = 50\nreconnect-max-ms = 200\n\
+             [realtime]\ncontrol-priority = 0\nvision-priority = 0\n\
+             [telemetry]\npath = \"{}\"\n\
+             [service]\nctl-socket = \"{}\"\n",
+            reference.display(),
+            dir.join("telemetry.csv").display(),
+            dir.join("ctl.sock").display()
+        ),
+    )
+    .unwrap();
+    config
 }

@@ -166,6 +166,16 @@ pub fn teach(dir: &Path) -> (PathBuf, PathBuf) {
     (frames, reference)
 }
 
+#[path = "../../../../tests/tests/util/vservo_run.rs"]
+mod vservo_run;
+#[allow(unused_imports, reason = "each test binary uses a different subset")]
+pub use vservo_run::{VservoRun, ctl, wait_until};
+
+/// The `vservo` binary under test, for [`vservo_run`].
+fn vservo_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_vservo"))
+}
+
 pub fn parse_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
@@ -225,20 +235,6 @@ pub fn read_pose_log(path: &Path) -> Vec<PoseRow> {
         .collect()
 }
 
-/// Polls `cond` every 20 ms until it holds or `timeout` passes; returns whether it held.
-pub fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if cond() {
-            return true;
-        }
-        if Instant::now() >= deadline {
-            return false;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// The daemon config the service and safety tests use: the rendered reference and its frames,
 /// the sim camera, a control socket and telemetry in `dir`; `control` and `link` are extra
 /// lines for those sections.
@@ -269,147 +265,6 @@ pub fn write_config(
     )
     .unwrap();
     config
-}
-
-/// A running `vservo run` binary; stdout and stderr go to files in its folder.
-pub struct VservoRun {
-    child: Child,
-    /// The folder (config, socket, telemetry, logs).
-    pub dir: PathBuf,
-    /// Its control socket.
-    pub socket: PathBuf,
-}
-
-impl VservoRun {
-    /// `vservo run --config CONFIG` with extra environment variables.
-    pub fn start(dir: &Path, config: &Path, env: &[(&str, &str)]) -> Self {
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_vservo"));
-        cmd.args(["run", "--config"])
-            .arg(config)
-            .env("RUST_LOG", "info")
-            .env_remove("NOTIFY_SOCKET")
-            .env_remove("WATCHDOG_USEC")
-            .stdout(std::fs::File::create(dir.join("stdout.txt")).unwrap())
-            .stderr(std::fs::File::create(dir.join("stderr.txt")).unwrap());
-        for (k, v) in env {
-            cmd.env(k, v);
-        }
-        let child = cmd.spawn().expect("vservo run starts");
-        Self {
-            child,
-            dir: dir.to_path_buf(),
-            socket: dir.join("ctl.sock"),
-        }
-    }
-
-    /// `vservo ctl ARGS --socket SOCKET`.
-    pub fn ctl(&self, args: &[&str]) -> std::process::Output {
-        ctl(&self.socket, args)
-    }
-
-    /// `vservo ctl status --json`, parsed (`Null` while no daemon answers).
-    pub fn status(&self) -> serde_json::Value {
-        let out = self.ctl(&["status", "--json"]);
-        if !out.status.success() {
-            return serde_json::Value::Null;
-        }
-        serde_json::from_slice(&out.stdout).unwrap()
-    }
-
-    /// Waits until `status` reports `state` (and returns the status), panicking after
-    /// `timeout` with the last status and the daemon's log.
-    pub fn wait_state(&self, state: &str, timeout: Duration) -> serde_json::Value {
-        let mut last = serde_json::Value::Null;
-        if wait_until(timeout, || {
-            last = self.status();
-            last["state"] == state
-        }) {
-            return last;
-        }
-        panic!(
-            "state {state} not reached in {timeout:?}; last status {last}\n{}",
-            self.stderr()
-        );
-    }
-
-    /// Retries `vservo ctl start` until it is accepted (the first frame may still be on its
-    /// way); returns when it was.
-    pub fn start_motion(&self, timeout: Duration) -> Instant {
-        let mut last = None;
-        let ok = wait_until(timeout, || {
-            let out = self.ctl(&["start"]);
-            let ok = out.status.success();
-            last = Some(out);
-            ok
-        });
-        let out = last.unwrap();
-        assert!(
-            ok,
-            "ctl start refused: {}\n{}",
-            String::from_utf8_lossy(&out.stderr),
-            self.stderr()
-        );
-        Instant::now()
-    }
-
-    /// Sends a signal by name (`TERM`, `INT`).
-    pub fn signal(&self, sig: &str) {
-        let status = Command::new("kill")
-            .args([&format!("-{sig}"), &self.child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(status.success());
-    }
-
-    /// Waits for the exit (at most `timeout`, then kills it and panics).
-    pub fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                return s;
-            }
-            if Instant::now() >= deadline {
-                self.child.kill().ok();
-                panic!(
-                    "vservo run did not exit within {timeout:?}\n{}",
-                    self.stderr()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    /// What it logged so far.
-    pub fn stderr(&self) -> String {
-        std::fs::read_to_string(self.dir.join("stderr.txt")).unwrap_or_default()
-    }
-
-    /// The summary line it printed at exit.
-    pub fn summary(&self) -> serde_json::Value {
-        let out = std::fs::read_to_string(self.dir.join("stdout.txt")).unwrap();
-        serde_json::from_str(out.lines().last().expect("no summary"))
-            .unwrap_or_else(|e| panic!("{e}: {out}"))
-    }
-}
-
-impl Drop for VservoRun {
-    fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            self.child.kill().ok();
-            self.child.wait().ok();
-        }
-    }
-}
-
-/// `vservo ctl ARGS --socket SOCKET`.
-pub fn ctl(socket: &Path, args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_vservo"))
-        .arg("ctl")
-        .args(args)
-        .arg("--socket")
-        .arg(socket)
-        .output()
-        .unwrap()
 }
 
 /// Telemetry as rows of (column name → text).
