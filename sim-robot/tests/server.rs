@@ -177,8 +177,8 @@ fn a_second_controller_is_refused_and_the_first_is_unaffected() {
 /// Sends `bytes` after the handshake and checks: a Fault (or Reject) arrives, the connection is
 /// closed, and a new client is served.
 fn bad_input_closes_and_server_survives(addr: &str, bytes: &[u8], half_close: bool, what: &str) {
-    let mut c = Client::connect(addr);
-    c.hello();
+    // The previous call's last client closed its end itself: wait for the robot to see that.
+    let mut c = Client::connect_when_free(addr);
     c.send_raw(bytes);
     if half_close {
         c.stream.shutdown(std::net::Shutdown::Write).unwrap();
@@ -248,18 +248,27 @@ fn bad_input_gives_a_typed_error_and_the_server_keeps_serving() {
     bad_input_closes_and_server_survives(&sim.addr, &bad, false, "wrong version");
 
     // A Hello of another version is refused with VersionMismatch. The previous client closed
-    // its end itself, so give the server a moment to see that.
-    std::thread::sleep(Duration::from_millis(200));
-    let mut c = Client::connect(&sim.addr);
-    c.send(&Message::Hello(Hello {
-        protocol_version: 2,
-        role: Role::Controller,
-        peer_name: "future".into(),
-        limits: RobotLimits::default(),
-    }));
-    match c.recv(Duration::from_secs(2)) {
-        Ok(Some(Message::Reject(r))) => assert_eq!(r.code, RejectCode::VersionMismatch),
-        other => panic!("expected VersionMismatch, got {other:?}"),
-    }
+    // its end itself, so the slot may still be held for a moment: Busy until the robot sees it.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    let mut c = loop {
+        let mut c = Client::connect(&sim.addr);
+        c.send(&Message::Hello(Hello {
+            protocol_version: 2,
+            role: Role::Controller,
+            peer_name: "future".into(),
+            limits: RobotLimits::default(),
+        }));
+        match c.recv(Duration::from_secs(2)) {
+            Ok(Some(Message::Reject(r))) if r.code == RejectCode::Busy => {
+                assert!(Instant::now() < deadline, "the robot stayed busy for 3 s");
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            Ok(Some(Message::Reject(r))) => {
+                assert_eq!(r.code, RejectCode::VersionMismatch);
+                break c;
+            }
+            other => panic!("expected VersionMismatch, got {other:?}"),
+        }
+    };
     assert!(c.drain_until_closed(Duration::from_secs(3)).1);
 }

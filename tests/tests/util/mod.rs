@@ -6,7 +6,6 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use sim_robot::render::{Camera, Renderer, Texture};
@@ -22,6 +21,8 @@ pub const TEXTURE_SEED: u64 = 7;
 /// Camera and teaching-video period, s (§6.2).
 pub const PERIOD_S: f64 = 0.125;
 
+mod bins;
+pub use bins::bin;
 mod procfs;
 mod vservo_run;
 pub mod wire;
@@ -34,49 +35,6 @@ pub use vservo_run::{VservoRun, ctl, wait_until};
 /// The `vservo` binary under test, for [`vservo_run`].
 fn vservo_bin() -> PathBuf {
     bin("vservo")
-}
-
-/// `target/<profile>` of this test executable (`target/<profile>/deps/NAME-HASH`).
-fn profile_dir() -> PathBuf {
-    let exe = std::env::current_exe().expect("the test executable's path");
-    exe.parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps/<test>")
-        .to_path_buf()
-}
-
-/// The workspace's binaries `vservo` and `sim-robot` in this test's profile. The e2e crate is
-/// a different package, so `CARGO_BIN_EXE_*` is not available: the first call runs
-/// `$CARGO build --bin vservo --bin sim-robot` once (a no-op when they are up to date, so a
-/// stale binary is never used), later calls reuse the result.
-pub fn bin(name: &str) -> PathBuf {
-    static BUILT: OnceLock<PathBuf> = OnceLock::new();
-    let dir = BUILT.get_or_init(|| {
-        let dir = profile_dir();
-        let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml");
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.arg("build")
-            .arg("--manifest-path")
-            .arg(&manifest)
-            .args(["--bin", "vservo", "--bin", "sim-robot"]);
-        match dir.file_name().and_then(|n| n.to_str()) {
-            Some("debug") => {}
-            Some("release") => {
-                cmd.arg("--release");
-            }
-            Some(other) => {
-                cmd.args(["--profile", other]);
-            }
-            None => panic!("unexpected target directory {}", dir.display()),
-        }
-        let status = cmd.status().expect("cargo runs");
-        assert!(status.success(), "building vservo and sim-robot failed");
-        dir
-    });
-    let path = dir.join(name);
-    assert!(path.exists(), "no binary at {}", path.display());
-    path
 }
 
 /// A fresh temporary folder for one test.

@@ -99,6 +99,15 @@ impl Peer {
 
     /// As a controller: sends Hello and returns the robot's answer.
     pub fn hello(&mut self) -> Hello {
+        match self.hello_or_busy() {
+            Some(h) => h,
+            None => panic!("expected the robot's Hello, got a Busy reject"),
+        }
+    }
+
+    /// As a controller: sends Hello; `None` when the robot refuses because another controller
+    /// is (still) connected.
+    pub fn hello_or_busy(&mut self) -> Option<Hello> {
         self.send(&Message::Hello(Hello {
             protocol_version: PROTOCOL_VERSION,
             role: Role::Controller,
@@ -106,8 +115,26 @@ impl Peer {
             limits: RobotLimits::default(),
         }));
         match self.recv(Duration::from_secs(5)) {
-            Ok(Some(Message::Hello(h))) => h,
+            Ok(Some(Message::Hello(h))) => Some(h),
+            Ok(Some(Message::Reject(r))) if r.code == vservo_proto::RejectCode::Busy => None,
             other => panic!("expected the robot's Hello, got {other:?}"),
+        }
+    }
+
+    /// Connects as a controller once the robot's slot is free: a controller that has just
+    /// closed its own connection may still hold it until the robot sees the close.
+    pub fn connect_when_free(addr: &str) -> Self {
+        let deadline = std::time::Instant::now() + Duration::from_secs(3);
+        loop {
+            let mut c = Self::connect(addr);
+            if c.hello_or_busy().is_some() {
+                return c;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the robot stayed busy for 3 s"
+            );
+            std::thread::sleep(Duration::from_millis(10));
         }
     }
 

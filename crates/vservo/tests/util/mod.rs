@@ -5,7 +5,6 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use sim_robot::render::{Camera, Renderer, Texture};
@@ -37,28 +36,12 @@ pub fn taught_pose(t: f64) -> Pose {
     )
 }
 
-/// The sim-robot binary next to this test's executable (target/<profile>/sim-robot), built
-/// once with `$CARGO build -p sim-robot` if it is not there yet.
-pub fn sim_robot_bin() -> &'static Path {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let exe = std::env::current_exe().unwrap();
-        // target/<profile>/deps/run-HASH -> target/<profile>/sim-robot
-        let profile_dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
-        let bin = profile_dir.join("sim-robot");
-        if !bin.exists() {
-            let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-            let mut cmd = Command::new(cargo);
-            cmd.args(["build", "-p", "sim-robot", "--bin", "sim-robot"]);
-            if profile_dir.file_name().is_some_and(|n| n == "release") {
-                cmd.arg("--release");
-            }
-            let status = cmd.status().expect("cargo runs");
-            assert!(status.success(), "building sim-robot failed");
-        }
-        assert!(bin.exists(), "no sim-robot binary at {}", bin.display());
-        bin
-    })
+#[path = "../../../../tests/tests/util/bins.rs"]
+mod bins;
+
+/// The real sim-robot binary (built like in the e2e tests; see `bins`).
+pub fn sim_robot_bin() -> PathBuf {
+    bins::bin("sim-robot")
 }
 
 /// A running sim-robot binary; SIGTERM (pose log flushed) on drop.
