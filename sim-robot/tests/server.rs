@@ -1,46 +1,23 @@
 //! The real `sim-robot` binary on loopback: kinematics, watchdog, camera stream, one controller
 //! at a time, and bad input.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use vservo_proto::{
     Hello, Message, Mode, RejectCode, RobotLimits, Role, Twist, VelocityCommand, encode, now_us,
 };
 
-/// A running sim-robot, killed on drop.
-struct Sim {
-    child: Child,
-    addr: String,
-}
+#[path = "../../tests/tests/util/sim_process.rs"]
+mod sim_process;
+use sim_process::SimRobot as Sim;
 
 impl Sim {
+    /// sim-robot on a free loopback port with `extra` arguments.
     fn start(extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_sim-robot"))
-            .args(["--listen", "127.0.0.1:0"])
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("sim-robot starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .trim()
-            .strip_prefix("sim-robot listening on ")
-            .expect(&line)
-            .to_owned();
-        Self { child, addr }
-    }
-}
-
-impl Drop for Sim {
-    fn drop(&mut self) {
-        self.child.kill().ok();
-        self.child.wait().ok();
+        let mut args = vec!["--listen", "127.0.0.1:0"];
+        args.extend(extra);
+        Self::spawn(Path::new(env!("CARGO_BIN_EXE_sim-robot")), &args)
     }
 }
 
@@ -221,7 +198,7 @@ fn bad_input_gives_a_typed_error_and_the_server_keeps_serving() {
     bad_input_closes_and_server_survives(&sim.addr, &bad[..16], false, "oversize length");
 
     // A header claiming 4 GiB: refused from the header alone, nothing allocated for it.
-    let pid = sim.child.id();
+    let pid = sim.pid();
     let (_, peak_before) = procfs::memory_kib(pid);
     let mut bad = good.clone();
     bad[8..12].copy_from_slice(&u32::MAX.to_le_bytes());

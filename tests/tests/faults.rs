@@ -470,7 +470,10 @@ fn overload_a_vision_step_slower_than_the_camera_skips_and_counts_frames_at_full
     );
     assert!(processed + skipped <= received + 1, "{s}");
     assert_eq!(n("telemetry_dropped"), 0, "{s}");
-    assert!(p99_lateness < 2000, "tick lateness p99 {p99_lateness} µs");
+    // Were the control thread waiting on the 0.2 s vision step, ticks would be ~200 ms late;
+    // the bound separates that from scheduling noise on a loaded 2-core machine (the tick
+    // jitter itself is measured by the daemon's criterion benchmark, not here).
+    assert!(p99_lateness < 50_000, "tick lateness p99 {p99_lateness} µs");
 
     let rows: Vec<Tel> = telemetry(&dir)
         .into_iter()

@@ -3,10 +3,7 @@
 //! simulator's true pose (DESIGN.md §1).
 #![allow(dead_code, reason = "each test binary uses a different subset")]
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
 
 use sim_robot::render::{Camera, Renderer, Texture};
 use vservo_control::{Pose, geometry, unwrap_near};
@@ -24,6 +21,8 @@ pub const PERIOD_S: f64 = 0.125;
 mod bins;
 pub use bins::bin;
 mod procfs;
+mod sim_process;
+pub use sim_process::SimRobot;
 mod vservo_run;
 pub mod wire;
 
@@ -45,13 +44,6 @@ pub fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
-/// The `sim-robot` binary as a child process on a free loopback port, logging its true pose.
-pub struct SimRobot {
-    child: Child,
-    /// `host:port` it listens on.
-    pub addr: String,
-}
-
 impl SimRobot {
     /// Starts sim-robot at `pose` with `--pose-log pose_log` (defaults otherwise: 125 ms
     /// camera, 30 ms capture latency, sensor noise 1.5 gray levels, 50 ms actuator lag).
@@ -62,58 +54,14 @@ impl SimRobot {
     /// As [`SimRobot::start`], listening on `listen`, with extra arguments (fault flags).
     pub fn start_with(pose: &Pose, pose_log: &Path, listen: &str, extra: &[&str]) -> Self {
         let p = format!("{},{},{},{}", pose.x(), pose.y(), pose.z(), pose.theta());
-        let mut child = Command::new(bin("sim-robot"))
-            .args(["--listen", listen, "--pose", &p, "--pose-log"])
-            .arg(pose_log)
-            .args(["--texture-seed", &TEXTURE_SEED.to_string()])
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("sim-robot starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .trim()
-            .strip_prefix("sim-robot listening on ")
-            .unwrap_or_else(|| panic!("unexpected sim-robot output {line:?}"))
-            .to_string();
-        Self { child, addr }
-    }
-
-    /// Its process id.
-    pub fn pid(&self) -> u32 {
-        self.child.id()
-    }
-
-    /// Stops it with SIGTERM (so it flushes the pose log) and waits for it.
-    pub fn stop(mut self) {
-        self.terminate();
-    }
-
-    fn terminate(&mut self) {
-        if matches!(self.child.try_wait(), Ok(Some(_))) {
-            return;
-        }
-        let pid = self.child.id().to_string();
-        Command::new("kill").args(["-TERM", &pid]).status().ok();
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < deadline {
-            if matches!(self.child.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        self.child.kill().ok();
-        self.child.wait().ok();
-    }
-}
-
-impl Drop for SimRobot {
-    fn drop(&mut self) {
-        self.terminate();
+        let (log, seed) = (
+            pose_log.to_str().expect("UTF-8 path"),
+            TEXTURE_SEED.to_string(),
+        );
+        let mut args = vec!["--listen", listen, "--pose", &p, "--pose-log", log];
+        args.extend(["--texture-seed", &seed]);
+        args.extend(extra);
+        Self::spawn(&bin("sim-robot"), &args)
     }
 }
 

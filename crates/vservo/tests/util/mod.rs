@@ -2,10 +2,7 @@
 //! sim-robot binary, a rendered teaching video and its reference, CSV and pose-log readers.
 #![allow(dead_code, reason = "each test binary uses a different subset")]
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
 
 use sim_robot::render::{Camera, Renderer, Texture};
 use vservo_control::Pose;
@@ -44,12 +41,9 @@ pub fn sim_robot_bin() -> PathBuf {
     bins::bin("sim-robot")
 }
 
-/// A running sim-robot binary; SIGTERM (pose log flushed) on drop.
-pub struct SimRobot {
-    child: Child,
-    /// Its address, `127.0.0.1:PORT`.
-    pub addr: String,
-}
+#[path = "../../../../tests/tests/util/sim_process.rs"]
+mod sim_process;
+pub use sim_process::SimRobot;
 
 impl SimRobot {
     /// sim-robot on a free loopback port at the key pose, logging its true pose.
@@ -60,53 +54,14 @@ impl SimRobot {
     /// sim-robot listening on `listen` with extra arguments (fault flags).
     pub fn start_with(pose_log: &Path, listen: &str, extra: &[&str]) -> Self {
         let pose = format!("{},{},{},{}", KEY[0], KEY[1], KEY[2], KEY[3]);
-        let mut child = Command::new(sim_robot_bin())
-            .args(["--listen", listen, "--pose", &pose, "--pose-log"])
-            .arg(pose_log)
-            .args(["--texture-seed", &TEXTURE_SEED.to_string()])
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("sim-robot starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .trim()
-            .strip_prefix("sim-robot listening on ")
-            .unwrap_or_else(|| panic!("unexpected sim-robot output {line:?}"))
-            .to_string();
-        Self { child, addr }
-    }
-
-    /// Kills it at once (SIGKILL: no goodbye on the link, the pose log is lost).
-    pub fn kill(mut self) {
-        self.child.kill().ok();
-        self.child.wait().ok();
-        std::mem::forget(self);
-    }
-}
-
-impl Drop for SimRobot {
-    fn drop(&mut self) {
-        // SIGTERM so it flushes the pose log.
-        // The child's pid fits an i32 on Linux.
-        let pid = i32::try_from(self.child.id()).unwrap();
-        Command::new("kill")
-            .args(["-TERM", &pid.to_string()])
-            .status()
-            .ok();
-        let deadline = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < deadline {
-            if matches!(self.child.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        self.child.kill().ok();
-        self.child.wait().ok();
+        let (log, seed) = (
+            pose_log.to_str().expect("UTF-8 path"),
+            TEXTURE_SEED.to_string(),
+        );
+        let mut args = vec!["--listen", listen, "--pose", &pose, "--pose-log", log];
+        args.extend(["--texture-seed", &seed]);
+        args.extend(extra);
+        Self::spawn(&sim_robot_bin(), &args)
     }
 }
 
