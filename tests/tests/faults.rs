@@ -354,6 +354,49 @@ fn bad_frames_from_the_robot_drop_the_connection_with_a_logged_error_and_the_dae
     );
 }
 
+/// A robot PC that hangs while its kernel keeps the TCP connection open (it reads, it never
+/// answers): the daemon must notice the silence itself (`link.silence-timeout-ms`, 1 s by
+/// default), drop the link (LinkDown: stop, a new start needed) and reconnect — TCP alone would
+/// keep the dead link "up" for many minutes.
+#[test]
+fn a_silent_robot_is_noticed_within_the_silence_timeout_and_the_link_reconnects() {
+    let dir = util::temp_dir("faults-silent");
+    let reference = util::hold_reference(&dir);
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap().to_string();
+    let config = util::fault_config(&dir, &reference, &addr, "", "");
+    let mut daemon = VservoRun::start(&dir, &config, &[("RUST_LOG", "info")]);
+    let mut robot = Peer::accept(&listener, Duration::from_secs(10)).expect("the daemon connects");
+    robot.answer_hello();
+    let silent_since = Instant::now();
+    // Read (heartbeats) but never write, until the daemon gives up on us.
+    let (_, closed) = robot.drain_until_closed(Duration::from_secs(5));
+    let noticed = silent_since.elapsed();
+    assert!(
+        closed,
+        "the daemon kept a silent link open for 5 s\n{}",
+        daemon.stderr()
+    );
+    assert!(
+        noticed >= Duration::from_millis(900) && noticed < Duration::from_millis(2500),
+        "dropped after {noticed:?}; the silence timeout is 1 s"
+    );
+    let mut line = None;
+    assert!(util::wait_until(Duration::from_secs(3), || {
+        line = link_error(&daemon.stderr(), 0);
+        line.is_some()
+    }));
+    let line = line.unwrap();
+    assert!(line.contains("silent for 1000 ms"), "{line}");
+    // It reconnects.
+    let mut again =
+        Peer::accept(&listener, Duration::from_secs(10)).expect("the daemon reconnects");
+    again.answer_hello();
+    println!("silent robot dropped after {noticed:?}: {line}");
+    daemon.signal("TERM");
+    assert!(daemon.wait(Duration::from_secs(10)).success());
+}
+
 #[test]
 fn a_second_controller_is_refused_busy_and_the_running_daemon_is_unaffected() {
     let _serial = timing_lock();

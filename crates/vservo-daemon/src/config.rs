@@ -334,6 +334,10 @@ pub struct LinkConfig {
     pub heartbeat_ms: u64,
     /// Connect timeout, ms. Default 1000.
     pub connect_timeout_ms: u64,
+    /// The link is declared down when the robot has sent nothing (states, heartbeat replies)
+    /// for this long, or a write has not completed in this time, ms: a pulled cable or a hung
+    /// robot PC is noticed without waiting for TCP's own timeouts. Default 1000.
+    pub silence_timeout_ms: u64,
     /// First reconnect delay, ms (doubles per failure). Default 100.
     pub reconnect_min_ms: u64,
     /// Largest reconnect delay, ms. Default 2000.
@@ -350,6 +354,7 @@ impl Default for LinkConfig {
             name: "vservo".into(),
             heartbeat_ms: 100,
             connect_timeout_ms: 1000,
+            silence_timeout_ms: 1000,
             reconnect_min_ms: 100,
             reconnect_max_ms: 2000,
             max_payload_bytes: 4 << 20,
@@ -678,6 +683,13 @@ impl Config {
                 "link.heartbeat-ms",
                 l.heartbeat_ms,
                 "[1, 60000] ms",
+            ));
+        }
+        if l.silence_timeout_ms <= l.heartbeat_ms || l.silence_timeout_ms > 60_000 {
+            return Err(range_err(
+                "link.silence-timeout-ms",
+                l.silence_timeout_ms,
+                "(heartbeat-ms, 60000] ms",
             ));
         }
         if !(1..=60_000).contains(&l.connect_timeout_ms) {

@@ -109,6 +109,24 @@ enum SessionError {
     Closed,
     #[error("robot closed the connection in the middle of a frame ({0} bytes of it received)")]
     Truncated(usize),
+    #[error("robot silent for {0} ms (no state, no heartbeat reply)")]
+    Silent(u64),
+    #[error("a write to the robot did not complete within {0} ms")]
+    WriteTimeout(u64),
+}
+
+/// Writes `bytes` within `limit`: a robot that stops reading must not stall the link.
+async fn write_within(
+    wr: &mut (impl AsyncWriteExt + Unpin),
+    bytes: &[u8],
+    limit: Duration,
+) -> Result<(), SessionError> {
+    match tokio::time::timeout(limit, wr.write_all(bytes)).await {
+        Ok(written) => Ok(written?),
+        Err(_) => Err(SessionError::WriteTimeout(
+            u64::try_from(limit.as_millis()).unwrap_or(u64::MAX),
+        )),
+    }
 }
 
 /// [`SessionError::Closed`], or [`SessionError::Truncated`] when part of a frame is buffered.
@@ -248,6 +266,8 @@ async fn session(
     heartbeat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut hb_seq = 0u64;
     let mut hb_sent_us = 0u64;
+    let silence = Duration::from_millis(cfg.silence_timeout_ms);
+    let mut last_rx = tokio::time::Instant::now();
     loop {
         tokio::select! {
             biased;
@@ -261,7 +281,7 @@ async fn session(
                     encode(&m, &mut out).map_err(|e| up(e.into()))?;
                     shared.sent.fetch_add(1, Ordering::Relaxed);
                 }
-                wr.write_all(&out).await.map_err(|e| up(e.into()))?;
+                write_within(&mut wr, &out, silence).await.map_err(up)?;
             }
             () = shared.shutdown_wake.notified() => {
                 out.clear();
@@ -273,7 +293,7 @@ async fn session(
                     encode(&m, &mut out).map_err(|e| up(e.into()))?;
                     shared.sent.fetch_add(1, Ordering::Relaxed);
                 }
-                wr.write_all(&out).await.map_err(|e| up(e.into()))?;
+                write_within(&mut wr, &out, silence).await.map_err(up)?;
                 wr.shutdown().await.ok();
                 return Ok(());
             }
@@ -281,6 +301,7 @@ async fn session(
                 if read.map_err(|e| up(e.into()))? == 0 {
                     return Err(up(closed(buf.len())));
                 }
+                last_rx = tokio::time::Instant::now();
                 while let Some((msg, used)) = decoder.decode(&buf).map_err(|e| up(e.into()))? {
                     buf.drain(..used);
                     match msg {
@@ -315,12 +336,15 @@ async fn session(
                 }
             }
             _ = heartbeat.tick() => {
+                if last_rx.elapsed() > silence {
+                    return Err(up(SessionError::Silent(cfg.silence_timeout_ms)));
+                }
                 hb_seq += 1;
                 hb_sent_us = now_us();
                 out.clear();
                 encode(&Message::Heartbeat(Heartbeat { seq: hb_seq, time_us: hb_sent_us }), &mut out)
                     .map_err(|e| up(e.into()))?;
-                wr.write_all(&out).await.map_err(|e| up(e.into()))?;
+                write_within(&mut wr, &out, silence).await.map_err(up)?;
             }
         }
     }
