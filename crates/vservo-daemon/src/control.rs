@@ -177,6 +177,18 @@ pub struct Measurement {
     pub frame_seq: u64,
 }
 
+impl Measurement {
+    /// How old the measurement is at `now_us`: the larger of its age by the capture time (the
+    /// sender's clock) and by its arrival (the daemon's clock), so a camera clock running ahead
+    /// cannot make a stalled stream look fresh.
+    #[must_use]
+    pub fn age_us(&self, now_us: u64) -> u64 {
+        now_us
+            .saturating_sub(self.capture_us)
+            .max(now_us.saturating_sub(self.arrival_us))
+    }
+}
+
 /// Everything one tick looks at.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickInput {
@@ -260,7 +272,9 @@ impl PoseHistory {
     fn at(&self, t_us: u64) -> Option<Vector4<f64>> {
         let idx = |k: usize| (self.head + Self::N - self.len + k) % Self::N;
         let (first, last) = (idx(0), idx(self.len.checked_sub(1)?));
-        if t_us + 20_000 < self.t_us[first] || t_us > self.t_us[last] + 20_000 {
+        if t_us.saturating_add(20_000) < self.t_us[first]
+            || t_us > self.t_us[last].saturating_add(20_000)
+        {
             return None;
         }
         let mut prev = first;
@@ -466,7 +480,7 @@ impl ControlCore {
         self.low_run == 0
             && self
                 .latest
-                .is_some_and(|m| now.saturating_sub(m.capture_us) <= self.max_age_us)
+                .is_some_and(|m| m.age_us(now) <= self.max_age_us)
     }
 
     /// The reference time (s since the start of motion) at `t_us`.
@@ -607,9 +621,7 @@ impl ControlCore {
             State::LinkDown => self.state = State::Idle,
             State::Idle | State::Lost => {}
             State::Running => {
-                let age_us = self
-                    .latest
-                    .map_or(u64::MAX, |m| now.saturating_sub(m.capture_us));
+                let age_us = self.latest.map_or(u64::MAX, |m| m.age_us(now));
                 if age_us > self.max_age_us {
                     self.lost_reason = Some(LostReason::Stale {
                         age_s: age_us as f64 * 1e-6,
@@ -771,6 +783,28 @@ mod tests {
     use super::*;
 
     const T0: u64 = 1_000_000_000;
+
+    #[test]
+    fn a_camera_clock_running_ahead_cannot_make_a_stalled_stream_look_fresh() {
+        let m = Measurement {
+            feature: Feature::KEY,
+            // Stamped by a camera clock 10 s ahead, arrived 0.6 s ago by the daemon's clock.
+            capture_us: T0 + 10_000_000,
+            arrival_us: T0 - 600_000,
+            published_us: T0 - 598_000,
+            peak: 0.9,
+            relay: 0,
+            frame_seq: 1,
+        };
+        assert_eq!(m.age_us(T0), 600_000);
+        // A camera clock behind: the capture time gives the (larger) age.
+        let behind = Measurement {
+            capture_us: T0 - 2_000_000,
+            arrival_us: T0 - 1_000,
+            ..m
+        };
+        assert_eq!(behind.age_us(T0), 2_000_000);
+    }
 
     fn core(extra: &str) -> ControlCore {
         let samples = (0..=8)

@@ -586,6 +586,8 @@ fn control_loop(
     let mut prev_state = core.state();
     // Whether the link has ever been up: before that, LinkDown is "waiting", not a loss.
     let mut link_seen = false;
+    let mut last_connects = 0u64;
+    let mut prev_link_up = false;
     let mut next = Instant::now();
     loop {
         if shared.halt.swap(false, Ordering::AcqRel) {
@@ -597,7 +599,13 @@ fn control_loop(
             handoff.record(now.saturating_sub(m.published_us));
             pending_arrival = Some(m.arrival_us);
         }
-        let link_up = link.up.load(Ordering::Acquire);
+        // A drop and reconnect between two ticks must still look like a link loss (a new
+        // start is needed after one): a new connection since the last tick counts as down.
+        let connects = link.connects.load(Ordering::Acquire);
+        let reconnected = prev_link_up && connects != last_connects;
+        last_connects = connects;
+        let link_up = link.up.load(Ordering::Acquire) && !reconnected;
+        prev_link_up = link_up;
         link_seen |= link_up;
         let input = TickInput {
             now_us: now,
