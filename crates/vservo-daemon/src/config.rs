@@ -617,6 +617,15 @@ impl Config {
             ));
         }
         check("control.lost-peak", k.lost_peak, 0.0, 1.0, "[0, 1]")?;
+        // A frame too weak to be used must also count towards Lost, or a run of such frames
+        // would neither steer nor stop the robot.
+        if k.lost_peak < self.vision.min_peak {
+            return Err(range_err(
+                "control.lost-peak",
+                k.lost_peak,
+                &format!("[vision.min-peak = {}, 1]", self.vision.min_peak),
+            ));
+        }
         check(
             "control.end-hold-s",
             k.end_hold_s,
@@ -797,6 +806,20 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lost_peak_below_min_peak_is_rejected_naming_both() {
+        let err = Config::parse(
+            "[reference]\nfile = \"r.csv\"\n[vision]\nmin-peak = 0.2\n[control]\nlost-peak = 0.1\n",
+            "test",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("control.lost-peak") && err.contains("vision.min-peak"),
+            "{err}"
+        );
+    }
 
     const MINIMAL: &str = "[reference]\nfile = \"ref.csv\"\n";
 
