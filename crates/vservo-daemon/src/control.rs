@@ -145,6 +145,15 @@ impl std::fmt::Display for LostReason {
                 peak,
                 threshold,
                 frames,
+            } if peak.is_nan() => write!(
+                f,
+                "POC peak below {threshold:.3} for {frames} consecutive frames (the last one \
+                 could not be registered)"
+            ),
+            Self::LowPeak {
+                peak,
+                threshold,
+                frames,
             } => write!(
                 f,
                 "POC peak below {threshold:.3} for {frames} consecutive frames (last {peak:.3})"
@@ -918,6 +927,31 @@ mod tests {
             c.lost_reason(),
             Some(LostReason::Stale { age_s, .. }) if (age_s - 0.201).abs() < 1e-9
         ));
+    }
+
+    #[test]
+    fn unregistrable_frames_count_towards_lost_and_never_steer() {
+        let mut c = core("[control]\nlost-frames = 3\nlost-peak = 0.2\n");
+        c.tick(&input(T0, Some(measurement(T0, 0.0))));
+        assert_eq!(c.state(), State::Running);
+        // What the vision thread publishes for a frame it could not register.
+        let failed = |t: u64| Measurement {
+            feature: Feature::new(f64::NAN, f64::NAN, f64::NAN, f64::NAN),
+            peak: f64::NAN,
+            ..measurement(t, 0.0)
+        };
+        for k in 1..3 {
+            let out = c.tick(&input(T0 + k * 1000, Some(failed(T0 + k * 1000))));
+            assert_eq!(out.state, State::Running);
+            if let Command::Velocity(v) = out.command {
+                assert!(v.iter().all(|x| x.is_finite()), "{v:?}");
+            }
+        }
+        let out = c.tick(&input(T0 + 3000, Some(failed(T0 + 3000))));
+        assert_eq!(out.state, State::Lost);
+        assert!(is_zero(out.command), "{:?}", out.command);
+        let reason = c.lost_reason().expect("a reason").to_string();
+        assert!(reason.contains("could not be registered"), "{reason}");
     }
 
     #[test]

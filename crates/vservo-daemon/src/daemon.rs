@@ -561,6 +561,17 @@ fn vision_loop(
                 if n < 5 || n.is_multiple_of(100) {
                     warn!(frame = frame.seq, "frame not registered: {e}");
                 }
+                // An unregistrable frame (e.g. a covered lens without texture) counts towards
+                // `control.lost-frames` like a low peak: a NaN measurement is never used to steer.
+                shared.measurements.publish(Measurement {
+                    feature: vservo_control::Feature::new(f64::NAN, f64::NAN, f64::NAN, f64::NAN),
+                    capture_us: frame.capture_us,
+                    arrival_us: frame.arrival_us,
+                    published_us: now_us(),
+                    peak: f64::NAN,
+                    relay: 0,
+                    frame_seq: frame.seq,
+                });
             }
         }
         if let Err(e) = step.prepare(t_ref + period_s) {
