@@ -115,6 +115,20 @@ enum SessionError {
     WriteTimeout(u64),
 }
 
+/// Encodes every queued command and stop into `out` (cleared first), in queue order.
+fn encode_outgoing(shared: &LinkShared, out: &mut Vec<u8>) -> Result<(), SessionError> {
+    out.clear();
+    while let Some(msg) = shared.outgoing.pop() {
+        let m = match msg {
+            Outgoing::Command(c) => Message::Command(c),
+            Outgoing::Stop(s) => Message::Stop(s),
+        };
+        encode(&m, out)?;
+        shared.sent.fetch_add(1, Ordering::Relaxed);
+    }
+    Ok(())
+}
+
 /// Writes `bytes` within `limit`: a robot that stops reading must not stall the link.
 async fn write_within(
     wr: &mut (impl AsyncWriteExt + Unpin),
@@ -272,27 +286,11 @@ async fn session(
         tokio::select! {
             biased;
             () = shared.wake.notified() => {
-                out.clear();
-                while let Some(msg) = shared.outgoing.pop() {
-                    let m = match msg {
-                        Outgoing::Command(c) => Message::Command(c),
-                        Outgoing::Stop(s) => Message::Stop(s),
-                    };
-                    encode(&m, &mut out).map_err(|e| up(e.into()))?;
-                    shared.sent.fetch_add(1, Ordering::Relaxed);
-                }
+                encode_outgoing(shared, &mut out).map_err(up)?;
                 write_within(&mut wr, &out, silence).await.map_err(up)?;
             }
             () = shared.shutdown_wake.notified() => {
-                out.clear();
-                while let Some(msg) = shared.outgoing.pop() {
-                    let m = match msg {
-                        Outgoing::Command(c) => Message::Command(c),
-                        Outgoing::Stop(s) => Message::Stop(s),
-                    };
-                    encode(&m, &mut out).map_err(|e| up(e.into()))?;
-                    shared.sent.fetch_add(1, Ordering::Relaxed);
-                }
+                encode_outgoing(shared, &mut out).map_err(up)?;
                 write_within(&mut wr, &out, silence).await.map_err(up)?;
                 wr.shutdown().await.ok();
                 return Ok(());
