@@ -379,11 +379,7 @@ impl Ffmpeg {
             .zip(get("height").and_then(|h| h.parse::<usize>().ok()));
         let Some((width, height)) = size.filter(|_| probe.status.success()) else {
             let stderr = String::from_utf8_lossy(&probe.stderr);
-            let last = stderr
-                .lines()
-                .rev()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("no video stream found");
+            let last = last_line(&stderr).unwrap_or("no video stream found");
             return Err(ReferenceError::Ffmpeg {
                 path: path.to_path_buf(),
                 message: last.trim().to_string(),
@@ -445,11 +441,7 @@ impl Ffmpeg {
             .and_then(|h| h.join().ok())
             .unwrap_or_default();
         if !status.success() {
-            let last = stderr
-                .lines()
-                .rev()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("");
+            let last = last_line(&stderr).unwrap_or("");
             return Err(ReferenceError::Ffmpeg {
                 path: path.to_path_buf(),
                 message: format!("{status}: {}", last.trim()),
@@ -503,4 +495,9 @@ impl Drop for Ffmpeg {
             let _ = self.child.wait();
         }
     }
+}
+
+/// The last non-empty line of ffmpeg's stderr: where it says why it failed.
+fn last_line(stderr: &str) -> Option<&str> {
+    stderr.lines().rev().map(str::trim).find(|l| !l.is_empty())
 }
