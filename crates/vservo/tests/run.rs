@@ -13,30 +13,17 @@ use vservo_control::{Pose, geometry};
 #[test]
 fn follows_a_rendered_reference_with_the_real_binaries() {
     let dir = temp_dir("e2e");
-    let (frames, reference) = teach(&dir);
+    let taught = teach(&dir);
     let pose_log = dir.join("pose.csv");
     let telemetry = dir.join("telemetry.csv");
     let sim = SimRobot::start(&pose_log);
-    let config = dir.join("vservo.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[reference]\nfile = \"{}\"\nframes = \"{}\"\n\
-             [camera]\nsource = \"sim\"\nfocal-length-px = {F_PX}\nsize-px = {SIZE}\n\
-             [control]\nmode = \"preview\"\nat-end = \"stop\"\nend-hold-s = 1.0\n\
-             [depth]\nmethod = \"given\"\nz0-m = {}\n\
-             [link]\nrobot = \"{}\"\n\
-             [telemetry]\npath = \"{}\"\n\
-             [service]\nctl-socket = \"{}\"\n",
-            reference.display(),
-            frames.display(),
-            KEY[2],
-            sim.addr,
-            telemetry.display(),
-            dir.join("ctl.sock").display()
-        ),
-    )
-    .unwrap();
+    let config = write_config(
+        &dir,
+        &taught,
+        &sim.addr,
+        "at-end = \"stop\"\nend-hold-s = 1.0",
+        "",
+    );
     let started = Instant::now();
     let out = Command::new(env!("CARGO_BIN_EXE_vservo"))
         .args(["run", "--config"])
