@@ -25,6 +25,7 @@ pub fn still_reference_every(size: usize, seconds: f64, dt_s: f64) -> Reference 
             dxi: Feature::new(0.0, 0.0, 0.0, 0.0),
             peak: 1.0,
             relay: 0,
+            confidence: Some(1.0),
             interpolated: false,
         })
         .collect();

@@ -27,6 +27,7 @@ pub fn reference_of(duration_s: f64, motion: impl Fn(f64) -> (Pose, [f64; 4])) -
                 dxi: Feature(j.matrix() * vservo_control::nalgebra::Vector4::from(rate)),
                 peak: 1.0,
                 relay: 0,
+                confidence: Some(1.0),
                 interpolated: false,
             }
         })

@@ -43,6 +43,7 @@
 //!             dxi: Feature::new(10.0, 0.0, 0.0, 0.0),
 //!             peak: 1.0,
 //!             relay: 0,
+//!             confidence: Some(1.0),
 //!             interpolated: false,
 //!         }
 //!     })

@@ -26,6 +26,7 @@ fn moving_reference(seconds: f64) -> Reference {
                 dxi: Feature::new(8.0, 0.0, 0.0, 0.0),
                 peak: 1.0,
                 relay: 0,
+                confidence: Some(1.0),
                 interpolated: false,
             }
         })

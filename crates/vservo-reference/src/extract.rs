@@ -8,11 +8,17 @@ use crate::file::{Metadata, Reference, Sample};
 use crate::smooth::{self, Filter};
 use crate::source::{FrameSource, GrayFrame};
 
-/// Default relay threshold on the POC peak (paper §3.3). Measured on the bank
-/// (`examples/sweep.rs`): the peak-only rule fails on the long video at 0.05 (a wrong match
-/// accepted, 598 px) and works from 0.1 to 0.7 (max errors 0.010-0.053 px); 0.3 keeps a 3x
-/// margin over the failure and few relays (1 on the spiral, 4 on the long video).
-pub const DEFAULT_RELAY_THRESHOLD: f64 = 0.3;
+/// Default relay threshold on the POC peak (paper §3.3). The peak falls for two reasons: the
+/// view drifts away from the key (a relay is due), or something degrades the frame (a hand in
+/// the view, blur, the light), and a relay taken then is a degraded frame whose error every
+/// later frame inherits. The confidence rule ([`ExtractConfig::relay_confidence`]) and the
+/// jump rule see the first reason; the peak rule is kept as the paper's safety net for very low
+/// peaks. Measured (session 7): on `bank-realism/videos/workshop` 0.3 took 13 relays, 10 of
+/// them under the hand (max 0.68 px off), 0.15 none (0.18 px); on the bank's long video
+/// (`examples/sweep.rs`) every value from 0.05 to 0.7 works (0.03-0.12 px, 4 to 10 relays;
+/// 0.15: 0.055 px, 4 relays placed by the other rules); at 0.05 the peak-only rule once
+/// accepted a wrong match (598 px) before the confidence rule existed, so 0.15 keeps 3x over it.
+pub const DEFAULT_RELAY_THRESHOLD: f64 = 0.15;
 /// Default floor on the POC peak below which a frame is unregistrable: wrong matches on the
 /// bank peak near 0.05, neighbouring frames at 0.66 or more.
 pub const DEFAULT_PEAK_FLOOR: f64 = 0.1;
@@ -176,6 +182,7 @@ pub struct Extractor {
     anchor_xi: Feature,
     xi: Vec<Feature>,
     peak: Vec<f64>,
+    confidence: Vec<f64>,
     relay_of: Vec<usize>,
     bad: Vec<bool>,
     relays: Vec<RelaySwitch>,
@@ -220,6 +227,7 @@ impl Extractor {
             anchor_xi: Feature::KEY,
             xi: Vec::new(),
             peak: Vec::new(),
+            confidence: Vec::new(),
             relay_of: Vec::new(),
             bad: Vec::new(),
             relays: Vec::new(),
@@ -289,7 +297,7 @@ impl Extractor {
             self.reg.set_key(&view).map_err(vision)?;
             std::mem::swap(&mut self.prev, &mut self.cur);
             self.prev_index = Some(0);
-            self.record(Feature::KEY, 1.0, 0, false);
+            self.record(Feature::KEY, 1.0, 1.0, 0, false);
             return Ok(Feature::KEY);
         }
 
@@ -336,7 +344,7 @@ impl Extractor {
             }
             // Filled in by `finish`; the previous good frame stays the relay candidate.
             let last = self.xi[index - 1];
-            self.record(last, 0.0, self.anchor, true);
+            self.record(last, 0.0, 0.0, self.anchor, true);
             return Ok(last);
         }
         // Only a confidently registered frame may become the relay candidate: one taken while a
@@ -345,7 +353,7 @@ impl Extractor {
             std::mem::swap(&mut self.prev, &mut self.cur);
             self.prev_index = Some(index);
         }
-        self.record(xi, peak, self.anchor, false);
+        self.record(xi, peak, confidence, self.anchor, false);
         Ok(xi)
     }
 
@@ -387,9 +395,10 @@ impl Extractor {
         corner_distance(&pred, xi, self.cfg.size)
     }
 
-    fn record(&mut self, xi: Feature, peak: f64, relay: usize, bad: bool) {
+    fn record(&mut self, xi: Feature, peak: f64, confidence: f64, relay: usize, bad: bool) {
         self.xi.push(xi);
         self.peak.push(peak);
+        self.confidence.push(confidence.clamp(0.0, 1.0));
         self.relay_of.push(relay);
         self.bad.push(bad);
     }
@@ -448,6 +457,7 @@ impl Extractor {
                 xi: self.xi[k],
                 dxi: smoothed[k],
                 peak: self.peak[k],
+                confidence: Some(self.confidence[k]),
                 relay: self.relay_of[k],
                 interpolated: self.bad[k],
             })

@@ -6,13 +6,16 @@
 //! the header row is exactly
 //!
 //! ```text
-//! t,xi_x,xi_y,inv_kappa,theta,dxi_x,dxi_y,dinv_kappa,dtheta,peak,relay
+//! t,xi_x,xi_y,inv_kappa,theta,dxi_x,dxi_y,dinv_kappa,dtheta,peak,relay,confidence
 //! ```
 //!
 //! followed by one row per video frame: time in seconds from the first frame, ξ (px, px, ratio,
 //! rad; θ unwrapped, in the key frame's axes), the smoothed derivative dξ/dt (the same units per
-//! second), the POC peak (0..1) of the registration that produced the row and the index of the
-//! frame it was registered against (0 = the key frame, otherwise a relay; paper §3.3). Numbers
+//! second), the POC peak (0..1) of the registration that produced the row, the index of the
+//! frame it was registered against (0 = the key frame, otherwise a relay; paper §3.3) and the
+//! registration's confidence (0..1, `vservo_vision::Registration::confidence`; 0 for an
+//! interpolated frame, 1 for the key frame). Files written before the confidence column
+//! ([`LEGACY_HEADER`]) are read too, with no confidence. Numbers
 //! are written in Rust's shortest round-trip form, so `save` then `load` gives back the same
 //! bits. Metadata keys: `format` (`vservo-reference 1`), `width`, `height` (registration size,
 //! px), `focal_px` (optional), `filter` (see [`Filter`]), `period_s`, `source` (optional),
@@ -32,7 +35,12 @@ use crate::ReferenceError;
 use crate::smooth::Filter;
 
 /// The exact header row of a reference file.
-pub const HEADER: &str = "t,xi_x,xi_y,inv_kappa,theta,dxi_x,dxi_y,dinv_kappa,dtheta,peak,relay";
+pub const HEADER: &str =
+    "t,xi_x,xi_y,inv_kappa,theta,dxi_x,dxi_y,dinv_kappa,dtheta,peak,relay,confidence";
+
+/// The header row of files written before the confidence column; still read.
+pub const LEGACY_HEADER: &str =
+    "t,xi_x,xi_y,inv_kappa,theta,dxi_x,dxi_y,dinv_kappa,dtheta,peak,relay";
 
 /// The value of the `format` metadata key this version writes and reads.
 pub const FORMAT: &str = "vservo-reference 1";
@@ -50,6 +58,9 @@ pub struct Sample {
     pub peak: f64,
     /// Index of the frame ξ was registered against: 0 for the key frame, else the relay.
     pub relay: usize,
+    /// Confidence of the registration that produced ξ (0..1; 0 for an interpolated frame, 1
+    /// for the key frame); `None` when read from a file without the column.
+    pub confidence: Option<f64>,
     /// Whether ξ was interpolated over an unregistrable frame (`--skip-bad`), not measured.
     pub interpolated: bool,
 }
@@ -293,15 +304,28 @@ impl Reference {
         for (k, v) in &m.extra {
             let _ = writeln!(s, "# {}: {}", one_line(k), one_line(v));
         }
-        s.push_str(HEADER);
+        // Without a confidence on every row (a reference read from an older file), the older
+        // header: a column is never written half-filled.
+        let with_confidence = self.samples.iter().all(|p| p.confidence.is_some());
+        s.push_str(if with_confidence {
+            HEADER
+        } else {
+            LEGACY_HEADER
+        });
         s.push('\n');
         for p in &self.samples {
             let (x, d) = (&p.xi.0, &p.dxi.0);
-            let _ = writeln!(
+            let _ = write!(
                 s,
                 "{},{},{},{},{},{},{},{},{},{},{}",
                 p.t, x[0], x[1], x[2], x[3], d[0], d[1], d[2], d[3], p.peak, p.relay
             );
+            match p.confidence.filter(|_| with_confidence) {
+                Some(c) => {
+                    let _ = writeln!(s, ",{c}");
+                }
+                None => s.push('\n'),
+            }
         }
         s
     }
@@ -350,6 +374,7 @@ impl Reference {
         let mut interpolated: Vec<usize> = Vec::new();
         let mut extra = Vec::new();
         let mut header_seen = false;
+        let mut with_confidence = true;
         let mut samples = Vec::new();
         for (i, raw) in text.lines().enumerate() {
             let line_no = i + 1;
@@ -405,22 +430,27 @@ impl Reference {
                 continue;
             }
             if !header_seen {
-                if line != HEADER {
-                    return Err(perr(
-                        line_no,
-                        format!("expected the header row `{HEADER}`, found `{line}`"),
-                    ));
-                }
+                with_confidence = match line {
+                    HEADER => true,
+                    LEGACY_HEADER => false,
+                    _ => {
+                        return Err(perr(
+                            line_no,
+                            format!("expected the header row `{HEADER}`, found `{line}`"),
+                        ));
+                    }
+                };
                 header_seen = true;
                 continue;
             }
+            let n_fields = if with_confidence { 12 } else { 11 };
             let mut vals = [0.0f64; 10];
             let mut fields = line.split(',');
             for (j, slot) in vals.iter_mut().enumerate() {
                 let name = HEADER.split(',').nth(j).unwrap_or("?");
-                let f = fields
-                    .next()
-                    .ok_or_else(|| perr(line_no, format!("expected 11 fields, found {j}")))?;
+                let f = fields.next().ok_or_else(|| {
+                    perr(line_no, format!("expected {n_fields} fields, found {j}"))
+                })?;
                 *slot = f
                     .trim()
                     .parse::<f64>()
@@ -432,18 +462,37 @@ impl Reference {
             }
             let relay_field = fields
                 .next()
-                .ok_or_else(|| perr(line_no, "expected 11 fields, found 10".to_string()))?;
+                .ok_or_else(|| perr(line_no, format!("expected {n_fields} fields, found 10")))?;
             let relay = relay_field.trim().parse::<usize>().map_err(|_| {
                 perr(
                     line_no,
                     format!("relay: `{relay_field}` is not a frame index"),
                 )
             })?;
+            let confidence = if with_confidence {
+                let f = fields
+                    .next()
+                    .ok_or_else(|| perr(line_no, "expected 12 fields, found 11".to_string()))?;
+                let c = f
+                    .trim()
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|c| (0.0..=1.0).contains(c))
+                    .ok_or_else(|| {
+                        perr(
+                            line_no,
+                            format!("confidence: `{f}` is not a number in [0, 1]"),
+                        )
+                    })?;
+                Some(c)
+            } else {
+                None
+            };
             let rest = fields.count();
             if rest > 0 {
                 return Err(perr(
                     line_no,
-                    format!("expected 11 fields, found {}", 11 + rest),
+                    format!("expected {n_fields} fields, found {}", n_fields + rest),
                 ));
             }
             if let Some(prev) = samples.last().map(|s: &Sample| s.t)
@@ -460,6 +509,7 @@ impl Reference {
                 dxi: Feature::new(vals[5], vals[6], vals[7], vals[8]),
                 peak: vals[9],
                 relay,
+                confidence,
                 interpolated: false,
             });
         }
@@ -563,6 +613,7 @@ mod tests {
                     dxi: Feature::new(1.0 / 3.0 / 0.125, -2.5, 0.01, 3.5),
                     peak: 0.9 - 0.1 * i as f64,
                     relay: if i > 2 { 2 } else { 0 },
+                    confidence: Some(if i == 3 { 0.0 } else { 0.99 - 0.05 * i as f64 }),
                     interpolated: i == 3,
                 }
             })
@@ -601,6 +652,27 @@ mod tests {
                 .all(|l| l.starts_with('#'))
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_file_without_the_confidence_column_is_read_and_written_back_as_it_was() {
+        let text = format!(
+            "# format: {FORMAT}\n# width: 256\n# height: 256\n# filter: none\n# period_s: 0.125\n\
+             {LEGACY_HEADER}\n0,0,0,1,0,0,0,0,0,1,0\n0.125,1,0,1,0,8,0,0,0,0.5,0\n"
+        );
+        let r = Reference::parse(&text, Path::new("old.csv")).unwrap();
+        assert_eq!(r.len(), 2);
+        assert!(r.samples().iter().all(|s| s.confidence.is_none()));
+        assert!(r.to_csv().lines().any(|l| l == LEGACY_HEADER));
+        // A confidence column out of [0, 1] is refused, naming the column.
+        let bad = format!(
+            "# format: {FORMAT}\n# width: 256\n# height: 256\n# filter: none\n# period_s: 0.125\n\
+             {HEADER}\n0,0,0,1,0,0,0,0,0,1,0,1.5\n"
+        );
+        let e = Reference::parse(&bad, Path::new("bad.csv"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("confidence") && e.contains("line 7"), "{e}");
     }
 
     #[test]

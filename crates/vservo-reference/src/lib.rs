@@ -52,6 +52,6 @@ pub mod source;
 
 pub use error::ReferenceError;
 pub use extract::{ExtractConfig, Extraction, Extractor, RelayReason, RelaySwitch, extract};
-pub use file::{Coverage, Evaluation, HEADER, Metadata, Reference, Sample};
+pub use file::{Coverage, Evaluation, HEADER, LEGACY_HEADER, Metadata, Reference, Sample};
 pub use smooth::Filter;
 pub use source::{FrameSource, GrayFrame};

@@ -16,6 +16,7 @@ fn evaluation_on_the_control_tick_allocates_nothing() {
             dxi: Feature::new(8.0, 0.0, 0.0, 0.08),
             peak: 0.9,
             relay: 0,
+            confidence: Some(1.0),
             interpolated: false,
         })
         .collect();

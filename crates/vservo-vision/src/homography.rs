@@ -111,14 +111,16 @@ pub(crate) fn refine_homography(
         scratch.samples.clear();
         let mut total = 0usize;
         let st = stride as f64;
-        for y in (1..h - 1).step_by(stride) {
+        let m = p.margin.clamp(1, w.min(h) / 4);
+        let (lo, hi_x, hi_y) = (m as f64, (w - 1 - m) as f64, (h - 1 - m) as f64);
+        for y in (m..h - m).step_by(stride) {
             let v = y as f64 - cy;
-            let u0 = 1.0 - cx;
+            let u0 = m as f64 - cx;
             // Numerators and denominator of H·q, advanced by `stride` columns per step.
             let mut nx = hm[0] * u0 + hm[1] * v + hm[2];
             let mut ny = hm[3] * u0 + hm[4] * v + hm[5];
             let mut nz = hm[6] * u0 + hm[7] * v + hm[8];
-            for x in (1..w - 1).step_by(stride) {
+            for x in (m..w - m).step_by(stride) {
                 let (ax, ay, az) = (nx, ny, nz);
                 nx += hm[0] * st;
                 ny += hm[3] * st;
@@ -130,6 +132,9 @@ pub(crate) fn refine_homography(
                 }
                 let rz = 1.0 / az;
                 let (qx, qy) = (ax * rz + cx, ay * rz + cy);
+                if qx < lo || qy < lo || qx > hi_x || qy > hi_y {
+                    continue;
+                }
                 let Some(val) = bicubic(cur, w, h, qx, qy) else {
                     continue;
                 };
@@ -158,7 +163,7 @@ pub(crate) fn refine_homography(
         let mut moments = Moments::default();
         for (k, &(i, val)) in scratch.samples.iter().enumerate() {
             let iu = i as usize;
-            let e = gf * val + of - level.key[iu];
+            let e = gf * val + of - level.rkey[iu];
             let wt = weight(p.robust, e, sigma);
             if wt == 0.0 {
                 continue;
@@ -173,7 +178,7 @@ pub(crate) fn refine_homography(
             let proj = -(gx * u + gy * v);
             let j = [gx * u, gx * v, gx, gy * u, gy * v, gy, proj * un, proj * vn];
             accumulate(&j, wt, e, &mut row_h, &mut row_b);
-            moments.add(wt, val, level.key[iu]);
+            moments.add(wt, val, level.rkey[iu]);
             if k % 256 == 255 {
                 flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
             }

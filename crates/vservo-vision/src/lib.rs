@@ -36,6 +36,7 @@
 pub mod calibration;
 mod error;
 mod fft2;
+mod filter;
 mod homography;
 mod image;
 mod poc;

@@ -50,12 +50,16 @@ impl Warp {
     }
 }
 
-/// One image level of the refinement: the key, its steepest-descent images, and which key
-/// pixels may be used (`false` under the caller's mask).
+/// One image level of the refinement: the key, the representation of it that the refinement
+/// compares, that one's steepest-descent images, and which key pixels may be used (`false`
+/// under the caller's mask).
 pub(crate) struct KeyLevel {
     pub(crate) w: usize,
     pub(crate) h: usize,
+    /// The key's intensities (what [`quality`] correlates).
     pub(crate) key: Vec<f32>,
+    /// What [`refine`] compares: the key high-passed (`crate::filter::high_pass`), or the key.
+    pub(crate) rkey: Vec<f32>,
     /// Steepest-descent images `∇f·∂W/∂(α, β, cx, cy)` per key pixel (zero on the border).
     pub(crate) sd: Vec<[f32; 4]>,
     /// Pixels the caller did not mask.
@@ -68,16 +72,17 @@ impl KeyLevel {
             w,
             h,
             key: vec![0.0; w * h],
+            rkey: vec![0.0; w * h],
             sd: vec![[0.0; 4]; w * h],
             usable: vec![true; w * h],
         }
     }
 
-    /// Central-difference gradients of the key `f` times the Jacobian of the similarity warp at
+    /// Central-difference gradients of the refinement's key `rkey` times the Jacobian of the similarity warp at
     /// identity: `∂W/∂α = (u, v)`, `∂W/∂β = (−v, u)`, `∂W/∂c = I`.
     pub(crate) fn compute_gradients(&mut self) {
         let (w, h) = (self.w, self.h);
-        let key = &self.key;
+        let key = &self.rkey;
         let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
         for v in &mut self.sd {
             *v = [0.0; 4];
@@ -114,6 +119,9 @@ pub(crate) struct Params {
     pub(crate) stride: usize,
     pub(crate) robust: Robust,
     pub(crate) photometric: bool,
+    /// Key pixels and current positions closer than this to their image's border are left
+    /// out (px): where the high-pass filter's window was cut by the border.
+    pub(crate) margin: usize,
 }
 
 /// Per-call scratch of [`refine`], sized once for the largest level.
@@ -168,7 +176,15 @@ pub(crate) fn quality(
     scratch: &mut Scratch,
 ) -> Quality {
     const B: usize = 4;
-    let total = sample(level, cur, cur_usable, warp, stride, &mut scratch.samples);
+    let total = sample(
+        level,
+        cur,
+        cur_usable,
+        warp,
+        stride,
+        0,
+        &mut scratch.samples,
+    );
     let (w, h) = (level.w, level.h);
     let mut acc = [[0.0f64; 6]; B * B];
     for &(i, v) in &scratch.samples {
@@ -222,6 +238,7 @@ fn sample(
     cur_usable: Option<&[bool]>,
     warp: Warp,
     stride: usize,
+    margin: usize,
     out: &mut Vec<(u32, f32)>,
 ) -> usize {
     let (w, h) = (level.w, level.h);
@@ -230,17 +247,19 @@ fn sample(
     let (sx, sy) = (bx * stride as f64, by * stride as f64);
     out.clear();
     let mut total = 0;
-    for y in (1..h - 1).step_by(stride) {
-        let q0 = Complex64::new(1.0 - cx, y as f64 - cy);
+    let m = margin.clamp(1, w.min(h) / 4);
+    let (lo, hi_x, hi_y) = (m as f64, (w - 1 - m) as f64, (h - 1 - m) as f64);
+    for y in (m..h - m).step_by(stride) {
+        let q0 = Complex64::new(m as f64 - cx, y as f64 - cy);
         let p0 = warp.b * q0 + warp.c;
         let (mut px, mut py) = (p0.re + cx, p0.im + cy);
-        for x in (1..w - 1).step_by(stride) {
+        for x in (m..w - m).step_by(stride) {
             let i = y * w + x;
             let (qx, qy) = (px, py);
             px += sx;
             py += sy;
             total += 1;
-            if !level.usable[i] {
+            if !level.usable[i] || qx < lo || qy < lo || qx > hi_x || qy > hi_y {
                 continue;
             }
             let Some(val) = bicubic(cur, w, h, qx, qy) else {
@@ -273,7 +292,7 @@ pub(crate) fn robust_sigma(
         samples
             .iter()
             .step_by(4)
-            .map(|&(i, v)| (gain * v + offset - level.key[i as usize]).abs()),
+            .map(|&(i, v)| (gain * v + offset - level.rkey[i as usize]).abs()),
     );
     if abs.is_empty() {
         return 0.0;
@@ -333,7 +352,15 @@ pub(crate) fn refine(
     let mut iterations = 0;
     let mut sigma = f32::INFINITY;
     for it in 0..p.max_iter {
-        let total = sample(level, cur, cur_usable, warp, stride, &mut scratch.samples);
+        let total = sample(
+            level,
+            cur,
+            cur_usable,
+            warp,
+            stride,
+            p.margin,
+            &mut scratch.samples,
+        );
         let n = scratch.samples.len();
         if n < 64 || n < total / 10 {
             break;
@@ -356,13 +383,13 @@ pub(crate) fn refine(
         let mut moments = Moments::default();
         for (k, &(i, v)) in scratch.samples.iter().enumerate() {
             let i = i as usize;
-            let e = gf * v + of - level.key[i];
+            let e = gf * v + of - level.rkey[i];
             let wt = weight(robust, e, sigma);
             if wt == 0.0 {
                 continue;
             }
             accumulate(&level.sd[i], wt, e, &mut row_h, &mut row_b);
-            moments.add(wt, v, level.key[i]);
+            moments.add(wt, v, level.rkey[i]);
             // Flush the f32 partial sums to f64 every 256 samples to keep their precision.
             if k % 256 == 255 {
                 flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);

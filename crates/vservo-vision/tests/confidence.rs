@@ -5,16 +5,16 @@
 //! when missing, except under `CI=true`; the clean bank must be present.
 //!
 //! Held to the target: the clean bank, the mismatched pairs (every one fails and is flagged)
-//! and the 99 % of successes. Not yet at the target: two failures of the realism bank's
-//! `mixed` condition score above the threshold (r121 at 0.85, r125 at 0.78: near misses, off by
-//! 2 % in 1/κ and 1.04 px, that the block correlation cannot tell from a success under blur);
-//! they are held to the floor [`TRUSTED_FAILURES_FLOOR`].
+//! and the 99 % of successes. Not yet at the target: one failure of the realism bank's `mixed`
+//! condition scores above the threshold (r121 at 0.86: a near miss, off by 2 % in 1/κ under
+//! tilt, defocus and an occluder, that the block correlation cannot tell from a success); it is
+//! held to the floor [`TRUSTED_FAILURES_FLOOR`].
 
 use vservo_testkit::pairs::{self as banks, Pair, Scored};
 use vservo_vision::{CONFIDENCE_THRESHOLD, Config};
 
 /// Realism-bank failures scoring at or above the threshold, at most (issue 14's target: 0).
-const TRUSTED_FAILURES_FLOOR: usize = 2;
+const TRUSTED_FAILURES_FLOOR: usize = 1;
 
 /// Lowest confidence of a success, highest of a failure, and the share of successes at or
 /// above the threshold.

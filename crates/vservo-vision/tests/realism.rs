@@ -4,11 +4,11 @@
 //! `CI=true`, where a missing bank fails.
 //!
 //! Issue 14's targets: success ≥ 99 % overall and ≥ 95 % in every condition; median |e_xy| ≤
-//! 0.15 px in every condition, ≤ 0.3 px for tilt and distortion. Every condition but `mixed`
-//! meets them and is held to them. `mixed` (three nuisances at once, 12 pairs) and so the
-//! overall success do not yet: they are held to the floor reached (see [`MIXED_SUCCESS_FLOOR`]),
-//! so that a regression fails while the target stays visible in the printout. On the
-//! in-repository subset (one pair per condition) only success is held, not the medians.
+//! 0.15 px in every condition, ≤ 0.3 px for tilt and distortion. The overall success and every
+//! condition but `mixed` meet them and are held to them. `mixed` (three nuisances at once, 12
+//! pairs) does not yet: it is held to the floor reached (see [`MIXED_SUCCESS_FLOOR`]), so that a
+//! regression fails while the target stays visible in the printout. On the in-repository subset
+//! (one pair per condition) only success is held, not the medians.
 
 use vservo_testkit::pairs as banks;
 use vservo_vision::Config;
@@ -17,15 +17,12 @@ use vservo_vision::Config;
 const OVERALL_TARGET: f64 = 99.0;
 /// Issue 14's per-condition success target, %.
 const CONDITION_TARGET: f64 = 95.0;
-/// Floor of the overall success reached (130 of 132 pairs = 98.5 %; target 99 %).
-const OVERALL_SUCCESS_FLOOR: f64 = 98.4;
-/// Floor of the `mixed` condition's success reached (10 of 12 = 83.3 %; target 95 %). The two
-/// failures combine a blur with an occluder: r121 (tilt, defocus, occluder; 1/κ off by 2 %)
-/// and r125 (motion blur, illumination, occluder; 1.04 px off).
-const MIXED_SUCCESS_FLOOR: f64 = 83.3;
-/// Floor of `mixed`'s median |e_xy| reached (0.266 px; target 0.15 px), with 0.02 px for the
+/// Floor of the `mixed` condition's success reached (11 of 12 = 91.7 %; target 95 %). The
+/// failure, r121 (tilt, defocus, occluder), has 1/κ off by 2 %.
+const MIXED_SUCCESS_FLOOR: f64 = 91.6;
+/// Floor of `mixed`'s median |e_xy| reached (0.230 px; target 0.15 px), with 0.02 px for the
 /// FFT's CPU-dependent rounding.
-const MIXED_MEDIAN_FLOOR_PX: f64 = 0.29;
+const MIXED_MEDIAN_FLOOR_PX: f64 = 0.25;
 /// Fewest pairs of a condition for its median to be held to a bound: the targets are medians
 /// over the full bank's 12 pairs per condition, not one pair's error (the in-repository subset
 /// holds one per condition, and is held to success only).
@@ -73,8 +70,7 @@ fn realism_bank_success_floor_and_accuracy() {
     }
     let ok_all = 100.0 * scored.iter().filter(|r| r.success).count() as f64 / scored.len() as f64;
     println!(
-        "overall        {:>3}  {ok_all:>7.1}   (issue 14's target {OVERALL_TARGET} %, floor \
-         {OVERALL_SUCCESS_FLOOR} %)",
+        "overall        {:>3}  {ok_all:>7.1}   (issue 14's target {OVERALL_TARGET} %)",
         scored.len()
     );
     for r in scored.iter().filter(|r| !r.success) {
@@ -83,9 +79,9 @@ fn realism_bank_success_floor_and_accuracy() {
             r.id, r.group, r.e_xy, r.e_scale_pct, r.e_theta_deg, r.peak, r.confidence
         );
     }
-    if ok_all < OVERALL_SUCCESS_FLOOR {
+    if ok_all < OVERALL_TARGET {
         misses.push(format!(
-            "overall success {ok_all:.1} % < {OVERALL_SUCCESS_FLOOR} %"
+            "overall success {ok_all:.1} % < {OVERALL_TARGET} %"
         ));
     }
     assert!(

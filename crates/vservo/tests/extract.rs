@@ -329,3 +329,81 @@ fn extract_takes_its_settings_from_a_config_file() {
     assert!(!d.join("bad.csv").exists());
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// Issue 14: the workshop teaching video of the realism bank (light dimming and moving, motion
+/// blur, a hand over frames 40-55, JPEG, vignetting, noise) stays within 1 px, 0.5 % and 0.5°
+/// of its truth at every frame that is not occluded; an occluded frame is within those bounds
+/// too or marked interpolated. Skips without the full bank (the repository's subset has no
+/// video), except under `CI=true`.
+#[test]
+fn extract_of_the_workshop_video_stays_within_issue_14_bounds() {
+    let Some(realism) = vservo_testkit::pairs::realism_bank() else {
+        return;
+    };
+    let video = realism.join("videos/workshop");
+    if !video.join("truth.csv").is_file() {
+        let msg = format!("no workshop video at {}", video.display());
+        assert!(std::env::var("CI").as_deref() != Ok("true"), "{msg}");
+        println!("SKIPPED: {msg}");
+        return;
+    }
+    let truth_xi = truth(&video);
+    let csv = std::fs::read_to_string(video.join("truth.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header
+        .iter()
+        .position(|h| *h == "occluded")
+        .expect("occluded column");
+    let occluded: Vec<bool> = csv
+        .lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split(',').nth(col) == Some("1"))
+        .collect();
+    let d = tmp("workshop");
+    let out = d.join("ref.csv");
+    let o = extract(&video, &out, &["--skip-bad"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = Reference::load(&out).unwrap();
+    assert_eq!(r.len(), truth_xi.len());
+    let (mut worst, mut worst_occluded) = ([0.0f64; 3], [0.0f64; 3]);
+    let mut misses = Vec::new();
+    for (k, ((s, t), &occ)) in r.samples().iter().zip(&truth_xi).zip(&occluded).enumerate() {
+        let x = &s.xi.0;
+        let e = [
+            (x[0] - t[0]).hypot(x[1] - t[1]),
+            ((x[2] / t[2] - 1.0) * 100.0).abs(),
+            (x[3] - t[3]).to_degrees().abs(),
+        ];
+        let m = if occ { &mut worst_occluded } else { &mut worst };
+        for (a, b) in m.iter_mut().zip(e) {
+            *a = a.max(b);
+        }
+        let within = e[0] < 1.0 && e[1] < 0.5 && e[2] < 0.5;
+        if !within && !(occ && s.interpolated) {
+            misses.push(format!(
+                "frame {k}{}: {:.3} px, {:.3} %, {:.3} deg",
+                if occ { " (occluded)" } else { "" },
+                e[0],
+                e[1],
+                e[2]
+            ));
+        }
+    }
+    println!(
+        "workshop: not occluded max {:.3} px, {:.3} %, {:.3} deg; occluded max {:.3} px, {:.3} %, \
+         {:.3} deg; {} interpolated",
+        worst[0],
+        worst[1],
+        worst[2],
+        worst_occluded[0],
+        worst_occluded[1],
+        worst_occluded[2],
+        r.samples().iter().filter(|s| s.interpolated).count()
+    );
+    assert!(
+        misses.is_empty(),
+        "outside 1 px / 0.5 % / 0.5 deg: {misses:?}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -733,6 +733,7 @@ mod tests {
                     dxi: Feature::new(10.0, 0.0, 0.0, 0.0),
                     peak: 1.0,
                     relay: 0,
+                    confidence: Some(1.0),
                     interpolated: false,
                 }
             })

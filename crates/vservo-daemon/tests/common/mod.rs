@@ -45,6 +45,7 @@ pub fn reference(n: usize, size: usize) -> Reference {
                 dxi: Feature::new(4.8, -2.4, 0.004, -0.01),
                 peak: 1.0,
                 relay: 0,
+                confidence: Some(1.0),
                 interpolated: false,
             }
         })

@@ -68,15 +68,20 @@ impl Registrar {
             Robustness::Huber => Robust::Huber,
             Robustness::Tukey => Robust::Tukey,
         };
-        let params = |max_iter, stride| Params {
+        let params = |max_iter, stride, margin| Params {
             max_iter,
             tol_px: self.cfg.refine_tolerance_px,
             stride,
             robust,
             photometric: self.cfg.photometric,
+            margin,
         };
+        // Where the high-pass window was cut by the border, key and current disagree.
+        let fine_margin = self.cfg.refine_highpass_sigma_px.ceil() as usize;
         let (mut start, mut gain, mut offset, mut iterations) = (coarse, 1.0, 0.0, 0);
         if self.cfg.refine_coarse_iterations > 0 && self.cfg.refine_iterations > 0 {
+            // The coarse level compares intensities: its basin is wide where the high-pass one's
+            // is not, and the fine level removes the bias that the lighting left.
             refine::half(&self.cur, w, h, &mut self.cur_half);
             let r = refine(
                 &self.levels[1],
@@ -85,13 +90,20 @@ impl Registrar {
                 coarse.scaled(2.0),
                 1.0,
                 0.0,
-                params(self.cfg.refine_coarse_iterations, self.cfg.refine_stride),
+                params(self.cfg.refine_coarse_iterations, self.cfg.refine_stride, 0),
                 &mut self.scratch,
             );
             start = r.warp.scaled(0.5);
             (gain, offset, iterations) = (r.gain, r.offset, r.iterations);
         }
-        let fine_params = params(self.cfg.refine_iterations, self.cfg.refine_stride);
+        let fine_params = params(
+            self.cfg.refine_iterations,
+            self.cfg.refine_stride,
+            fine_margin,
+        );
+        if self.cfg.refine_iterations > 0 {
+            self.prepare_cur_r(start.b.norm());
+        }
         let static_found = self.cfg.static_suppression
             && self.cfg.refine_iterations > 0
             && self.suppress_static(start, gain, offset);
@@ -102,7 +114,7 @@ impl Registrar {
         } else if self.cfg.projective {
             let rh = refine_homography(
                 &self.levels[0],
-                &self.cur,
+                &self.cur_r,
                 frame_mask,
                 from_warp(start),
                 gain,
@@ -118,7 +130,7 @@ impl Registrar {
         } else {
             let r = refine(
                 &self.levels[0],
-                &self.cur,
+                &self.cur_r,
                 frame_mask,
                 start,
                 gain,

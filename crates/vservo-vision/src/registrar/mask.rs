@@ -4,6 +4,7 @@
 use rustfft::num_complex::Complex64;
 
 use super::{MASK_TAPER_PX, Registrar};
+use crate::filter::{Edge, box_blur};
 use crate::refine::{self, Warp};
 use crate::warp::bicubic;
 use crate::{ImageView, VisionError};
@@ -63,7 +64,7 @@ impl Registrar {
         // and next to the mask and reaches 1 about MASK_TAPER_PX px away.
         let r = MASK_TAPER_PX / 2;
         for _ in 0..2 {
-            box_blur(&mut self.keep, &mut self.keep_tmp, w, h, r);
+            box_blur(&mut self.keep, &mut self.keep_tmp, w, h, r, Edge::Clamp);
         }
         for (k, &u) in self.keep.iter_mut().zip(&self.cur_usable) {
             *k = if u {
@@ -152,11 +153,25 @@ impl Registrar {
         }
         // Patches only: a pixel is static when most of its 7x7 neighbourhood is, and the
         // patch is widened by the blur's second pass.
-        box_blur(&mut self.keep_tmp, &mut self.static_tmp, w, h, 3);
+        box_blur(
+            &mut self.keep_tmp,
+            &mut self.static_tmp,
+            w,
+            h,
+            3,
+            Edge::Clamp,
+        );
         for v in &mut self.keep_tmp {
             *v = if *v > 0.4 { 1.0 } else { 0.0 };
         }
-        box_blur(&mut self.keep_tmp, &mut self.static_tmp, w, h, 2);
+        box_blur(
+            &mut self.keep_tmp,
+            &mut self.static_tmp,
+            w,
+            h,
+            2,
+            Edge::Clamp,
+        );
         let mut found = 0usize;
         for ((u, &user), &st) in self
             .frame_usable
@@ -175,29 +190,5 @@ impl Registrar {
         }
         self.levels[0].usable.copy_from_slice(&self.frame_usable);
         true
-    }
-}
-
-/// Box blur of radius `r` along rows then columns, in place (`tmp` is scratch), edges clamped.
-pub(super) fn box_blur(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, r: usize) {
-    let norm = 1.0 / (2 * r + 1) as f32;
-    for y in 0..h {
-        let row = &img[y * w..(y + 1) * w];
-        for x in 0..w {
-            let mut s = 0.0f32;
-            for k in 0..=2 * r {
-                s += row[(x + k).saturating_sub(r).min(w - 1)];
-            }
-            tmp[y * w + x] = s * norm;
-        }
-    }
-    for y in 0..h {
-        for x in 0..w {
-            let mut s = 0.0f32;
-            for k in 0..=2 * r {
-                s += tmp[(y + k).saturating_sub(r).min(h - 1) * w + x];
-            }
-            img[y * w + x] = s * norm;
-        }
     }
 }

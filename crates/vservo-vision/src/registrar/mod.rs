@@ -19,6 +19,7 @@ use rustfft::num_complex::{Complex32, Complex64};
 use vservo_geometry::Feature;
 
 use crate::fft2::RealFft2;
+use crate::filter::high_pass;
 use crate::poc::{Peak, Second, cross_power, find_peak, find_peaks, gaussian_weights};
 use crate::refine::{self, KeyLevel, Scratch, Warp};
 use crate::warp::bilinear;
@@ -146,7 +147,15 @@ pub struct Registrar {
     key_set: bool,
     /// Full- and half-resolution key levels of the refinement.
     levels: [KeyLevel; 2],
+    /// What the refinement compares of the current image (`cur` high-passed, see
+    /// [`Config::refine_highpass_sigma_px`]), and its half-resolution level.
+    cur_r: Vec<f32>,
+    /// The σ `cur_r` was filtered with (NaN: not yet for this image).
+    cur_r_sigma: f64,
     cur_half: Vec<f32>,
+    /// Scratch of the high-pass filter.
+    filter_tmp: Vec<f32>,
+    filter_den: Vec<f32>,
     windowed: Vec<f32>,
     scratch: Scratch,
     key_spec: Vec<Complex32>,
@@ -298,7 +307,11 @@ impl Registrar {
             lp_map,
             key_set: false,
             levels: [KeyLevel::new(w, h), KeyLevel::new(w / 2, h / 2)],
+            cur_r: vec![0.0; w * h],
+            cur_r_sigma: f64::NAN,
             cur_half: vec![0.0; (w / 2) * (h / 2)],
+            filter_tmp: vec![0.0; w * h],
+            filter_den: vec![0.0; w * h],
             windowed: vec![0.0; w * h],
             scratch: Scratch::new(w * h),
             key_spec: vec![Complex32::new(0.0, 0.0); spec_len],
@@ -355,7 +368,21 @@ impl Registrar {
         );
         self.fft.forward(&mut self.real, &mut self.key_spec_t);
         let [full, coarse] = &mut self.levels;
+        let sigma = self.cfg.refine_highpass_sigma_px;
+        let usable = self.has_mask.then_some(&self.cur_usable[..]);
+        high_pass(
+            &full.key,
+            usable,
+            &mut full.rkey,
+            &mut self.filter_tmp,
+            &mut self.filter_den,
+            self.w,
+            self.h,
+            sigma,
+        );
         refine::half(&full.key, self.w, self.h, &mut coarse.key);
+        // The coarse level compares intensities (see `refine_from`).
+        coarse.rkey.copy_from_slice(&coarse.key);
         full.compute_gradients();
         coarse.compute_gradients();
     }
@@ -377,6 +404,7 @@ impl Registrar {
             return Err(VisionError::NoKey);
         }
         self.load(current)?;
+        self.cur_r_sigma = f64::NAN;
         // Steps 1-3: log-polar POC of the log magnitude spectra.
         window_into(&self.cur, None, &self.masked_hann, &mut self.real);
         self.fft.forward(&mut self.real, &mut self.spec);
@@ -592,6 +620,29 @@ impl Registrar {
             window
         };
         window_into(&self.real, Some(&self.mask), window, &mut self.windowed);
+    }
+
+    /// `cur_r`: the current image high-passed at [`Config::refine_highpass_sigma_px`] times the
+    /// scale `kappa` (= 1/(1/κ)) of the warp, so that both images lose the same band of the
+    /// scene (a filter of fixed width in pixels would take another band from a zoomed view and
+    /// pull the scale). Kept while the scale changes the width by less than 0.5 %.
+    pub(super) fn prepare_cur_r(&mut self, kappa: f64) {
+        let sigma = self.cfg.refine_highpass_sigma_px * kappa;
+        if (sigma - self.cur_r_sigma).abs() <= 0.005 * sigma {
+            return;
+        }
+        let usable = self.has_mask.then_some(&self.cur_usable[..]);
+        high_pass(
+            &self.cur,
+            usable,
+            &mut self.cur_r,
+            &mut self.filter_tmp,
+            &mut self.filter_den,
+            self.w,
+            self.h,
+            sigma,
+        );
+        self.cur_r_sigma = sigma;
     }
 
     /// Bilinear warp of `self.cur` into `self.real`: `real(q) = cur(b·q + c)`, with `mask`

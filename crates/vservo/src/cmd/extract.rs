@@ -32,7 +32,7 @@ pub struct Args {
     #[arg(long, value_parser = int_in(32usize, 4096))]
     pub size: Option<usize>,
     /// Switch to a relay image when the POC peak falls below this, [0, 1] (paper §3.3;
-    /// default 0.3).
+    /// default 0.15).
     #[arg(long, value_parser = float_in(0.0, 1.0))]
     pub relay_threshold: Option<f64>,
     /// A frame whose peak stays below this even against the previous frame is unregistrable
