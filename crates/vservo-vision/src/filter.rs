@@ -59,7 +59,7 @@ fn extended_box_blur(
 fn extended_box_for(sigma: f64) -> (usize, f32) {
     let var = (sigma * sigma / 3.0).max(0.0);
     // A whole box of width 2r + 1 has variance ((2r + 1)² − 1) / 12.
-    let r = ((((12.0 * var + 1.0).sqrt() - 1.0) / 2.0).floor() as usize).max(0);
+    let r = (((12.0 * var + 1.0).sqrt() - 1.0) / 2.0).floor() as usize;
     let rf = r as f64;
     let whole = rf * (rf + 1.0) * (2.0 * rf + 1.0) / 3.0;
     let alpha = (var * (2.0 * rf + 1.0) - whole) / (2.0 * (rf + 1.0) * (rf + 1.0) - 2.0 * var);
@@ -182,7 +182,13 @@ mod tests {
     #[test]
     fn high_pass_removes_a_ramp_and_keeps_fine_texture() {
         let (w, h) = (64, 64);
-        let texture = |x: usize, y: usize| if (x + y) % 2 == 0 { 10.0 } else { -10.0 };
+        let texture = |x: usize, y: usize| {
+            if (x + y).is_multiple_of(2) {
+                10.0
+            } else {
+                -10.0
+            }
+        };
         let src: Vec<f32> = (0..w * h)
             .map(|i| 100.0 + 0.5 * (i % w) as f32 + texture(i % w, i / w))
             .collect();

@@ -380,7 +380,7 @@ fn extract_of_the_workshop_video_stays_within_issue_14_bounds() {
             *a = a.max(b);
         }
         let within = e[0] < 1.0 && e[1] < 0.5 && e[2] < 0.5;
-        if !within && !(occ && s.interpolated) {
+        if !(within || occ && s.interpolated) {
             misses.push(format!(
                 "frame {k}{}: {:.3} px, {:.3} %, {:.3} deg",
                 if occ { " (occluded)" } else { "" },
