@@ -672,7 +672,7 @@ mod tests {
         let e = Reference::parse(&bad, Path::new("bad.csv"))
             .unwrap_err()
             .to_string();
-        assert!(e.contains("confidence") && e.contains("line 7"), "{e}");
+        assert!(e.contains("confidence") && e.contains(":7:"), "{e}");
     }
 
     #[test]
@@ -722,7 +722,7 @@ mod tests {
         let e = Reference::parse(&bad.join("\n"), p)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("expected 11 fields"), "{e}");
+        assert!(e.contains("expected 12 fields"), "{e}");
         // No rows.
         let e = Reference::parse(&lines[..=hdr].join("\n"), p).unwrap_err();
         assert!(matches!(e, ReferenceError::EmptyReference { .. }));
