@@ -16,7 +16,7 @@ use crate::source::{FrameSource, GrayFrame};
 /// peaks. Measured (session 7): on `bank-realism/videos/workshop` 0.3 took 13 relays, 10 of
 /// them under the hand (max 0.68 px off), 0.15 none (0.18 px); on the bank's long video
 /// (`examples/sweep.rs`) every value from 0.05 to 0.7 works (0.03-0.12 px, 4 to 10 relays;
-/// 0.15: 0.055 px, 4 relays placed by the other rules); at 0.05 the peak-only rule once
+/// 0.15: 0.055 px, 4 relays); at 0.05 the peak-only rule once
 /// accepted a wrong match (598 px) before the confidence rule existed, so 0.15 keeps 3x over it.
 pub const DEFAULT_RELAY_THRESHOLD: f64 = 0.15;
 /// Default floor on the POC peak below which a frame is unregistrable: wrong matches on the

@@ -1,49 +1,20 @@
 //! Separable box filters in O(1) per pixel (running sums), and the high-pass representation of
-//! the refinement built on them.
+//! the refinement built on them (extended boxes, Gwosdek et al. 2011: a box with fractional end
+//! weights, so three passes give any variance).
 
-/// What a box filter sees beyond the image's border.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Edge {
-    /// The border pixel repeated.
-    Clamp,
-    /// Zeros (for normalised convolution, where a weight image is filtered alike).
-    Zero,
-}
-
-/// Box average of radius `r` (a `(2r+1)²` square) of the `w x h` image `img`, in place; `tmp`
-/// is scratch of the same size.
-pub(crate) fn box_blur(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, r: usize, edge: Edge) {
-    extended_box_blur(img, tmp, w, h, r, 0.0, edge);
-}
-
-/// The extended box filter (Gwosdek et al., 2011): weights 1 within radius `r` and `alpha`
-/// (in [0, 1)) at radius `r + 1`, normalised, along rows then columns, in place. The fractional
-/// ends give any variance, not only those of whole box widths.
-fn extended_box_blur(
-    img: &mut [f32],
-    tmp: &mut [f32],
-    w: usize,
-    h: usize,
-    r: usize,
-    alpha: f32,
-    edge: Edge,
-) {
-    let norm = 1.0 / ((2 * r + 1) as f32 + 2.0 * alpha);
+/// Box average of radius `r` (a `(2r+1)²` square, edges clamped) of the `w x h` image `img`, in
+/// place; `tmp` is scratch of the same size.
+pub(crate) fn box_blur(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, r: usize) {
+    let norm = 1.0 / (2 * r + 1) as f32;
     let ri = r as isize;
-    let at = |line: &[f32], k: isize, step: usize, n: usize| -> f32 {
-        match edge {
-            Edge::Clamp => line[k.clamp(0, n as isize - 1) as usize * step],
-            Edge::Zero if k < 0 || k >= n as isize => 0.0,
-            Edge::Zero => line[k as usize * step],
-        }
+    let at = |line: &[f32], k: isize, step: usize, n: usize| {
+        line[k.clamp(0, n as isize - 1) as usize * step]
     };
-    // One line (a row, or a column with `step` = w) of `n` samples from `src` into `dst`.
     let line = |src: &[f32], dst: &mut [f32], step: usize, n: usize| {
         let mut s: f32 = (-ri..=ri).map(|k| at(src, k, step, n)).sum();
         for i in 0..n {
+            dst[i * step] = s * norm;
             let x = i as isize;
-            let ends = at(src, x - ri - 1, step, n) + at(src, x + ri + 1, step, n);
-            dst[i * step] = (s + alpha * ends) * norm;
             s += at(src, x + ri + 1, step, n) - at(src, x - ri, step, n);
         }
     };
@@ -66,58 +37,185 @@ fn extended_box_for(sigma: f64) -> (usize, f32) {
     (r, alpha.clamp(0.0, 1.0) as f32)
 }
 
-/// `dst = src − G(src)`, with `G` three extended-box passes approximating a Gaussian of
-/// standard deviation `sigma` px, any real value (0 or less: `dst = src`). The local mean is that of the pixels inside the image and, under a
+/// The high-pass representation of the refinement, with its scratch (sized once): `dst = src −
+/// G(src)`, `G` three extended-box passes approximating a Gaussian of standard deviation `sigma`
+/// px, any real value. The local mean is that of the pixels inside the image and, under a
 /// `usable` mask (`false` = ignored), of the usable ones only (normalised convolution): a
 /// masked gripper does not leak into its neighbourhood, and near the border the mean is not
 /// made of repeated border pixels, which the other image sees elsewhere. Masked pixels get 0.
-/// `tmp` and `den` are scratch of the image's size.
 ///
 /// Why: the refinement compares intensities, and what a real camera adds over the view at low
 /// spatial frequency (vignetting, a light's shading ramp, a dimming that is not uniform) is not
 /// the single gain and offset of its photometric model; in the residual it correlates with the
 /// low-frequency gradients of the scene and pulls the geometry. POC whitens the spectrum and does
 /// not see it; the refinement on the high-passed images does not either.
-#[allow(
-    clippy::too_many_arguments,
-    reason = "internal; the image, its mask and two scratch buffers of one call"
-)]
-pub(crate) fn high_pass(
-    src: &[f32],
-    usable: Option<&[bool]>,
-    dst: &mut [f32],
-    tmp: &mut [f32],
-    den: &mut [f32],
+pub(crate) struct HighPass {
     w: usize,
     h: usize,
-    sigma: f64,
-) {
-    if sigma <= 0.0 {
-        dst.copy_from_slice(src);
-        return;
-    }
-    // Three passes of width L have variance 3·(L² − 1)/12.
-    let (r, alpha) = extended_box_for(sigma);
-    let blur3 = |img: &mut [f32], tmp: &mut [f32]| {
-        for _ in 0..3 {
-            extended_box_blur(img, tmp, w, h, r, alpha, Edge::Zero);
+    tmp: Vec<f32>,
+    den: Vec<f32>,
+    acc: Vec<f32>,
+    prof_x: Vec<f32>,
+    prof_y: Vec<f32>,
+}
+
+impl HighPass {
+    pub(crate) fn new(w: usize, h: usize) -> Self {
+        Self {
+            w,
+            h,
+            tmp: vec![0.0; w * h],
+            den: vec![0.0; w * h],
+            acc: vec![0.0; w.max(h)],
+            prof_x: vec![0.0; w],
+            prof_y: vec![0.0; h],
         }
-    };
-    for (i, ((d, c), &s)) in dst.iter_mut().zip(den.iter_mut()).zip(src).enumerate() {
-        (*d, *c) = if usable.is_none_or(|m| m[i]) {
-            (s, 1.0)
-        } else {
-            (0.0, 0.0)
-        };
     }
-    blur3(dst, tmp);
-    blur3(den, tmp);
-    for (i, ((d, &c), &s)) in dst.iter_mut().zip(den.iter()).zip(src).enumerate() {
-        *d = if usable.is_none_or(|m| m[i]) && c > 1e-3 {
-            s - *d / c
+
+    /// `dst = src − G(src)` (see [`HighPass`]); `sigma` ≤ 0 copies. Allocates nothing.
+    pub(crate) fn apply(
+        &mut self,
+        src: &[f32],
+        usable: Option<&[bool]>,
+        dst: &mut [f32],
+        sigma: f64,
+    ) {
+        if sigma <= 0.0 {
+            dst.copy_from_slice(src);
+            return;
+        }
+        let (w, h) = (self.w, self.h);
+        let (r, alpha) = extended_box_for(sigma);
+        match usable {
+            None => {
+                dst.copy_from_slice(src);
+                for _ in 0..3 {
+                    blur_zero(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                }
+                // The weight of the image inside the window is separable: one profile per axis.
+                self.prof_x.fill(1.0);
+                self.prof_y.fill(1.0);
+                for _ in 0..3 {
+                    self.acc[..w].copy_from_slice(&self.prof_x);
+                    line_zero(&self.acc[..w], &mut self.prof_x, r, alpha);
+                    self.acc[..h].copy_from_slice(&self.prof_y);
+                    line_zero(&self.acc[..h], &mut self.prof_y, r, alpha);
+                }
+                for (y, (row, srow)) in dst.chunks_exact_mut(w).zip(src.chunks_exact(w)).enumerate()
+                {
+                    let py = self.prof_y[y];
+                    for ((d, &s), &px) in row.iter_mut().zip(srow).zip(&self.prof_x) {
+                        *d = s - *d / (px * py);
+                    }
+                }
+            }
+            Some(m) => {
+                for (((d, c), &s), &u) in dst.iter_mut().zip(self.den.iter_mut()).zip(src).zip(m) {
+                    (*d, *c) = if u { (s, 1.0) } else { (0.0, 0.0) };
+                }
+                for _ in 0..3 {
+                    blur_zero(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                    blur_zero(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                }
+                for (((d, &c), &s), &u) in dst.iter_mut().zip(&self.den).zip(src).zip(m) {
+                    *d = if u && c > 1e-3 { s - *d / c } else { 0.0 };
+                }
+            }
+        }
+    }
+}
+
+/// One extended-box pass (zeros beyond the border) of a line `src` into `dst`.
+fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
+    let n = src.len();
+    let norm = 1.0 / ((2 * r + 1) as f32 + 2.0 * alpha);
+    let get = |k: isize| -> f32 {
+        if k >= 0 && (k as usize) < n {
+            src[k as usize]
         } else {
             0.0
-        };
+        }
+    };
+    let ri = r as isize;
+    let mut s: f32 = src[..(r + 1).min(n)].iter().sum();
+    let edge = |i: usize, s: &mut f32, dst: &mut [f32]| {
+        let x = i as isize;
+        dst[i] = (*s + alpha * (get(x - ri - 1) + get(x + ri + 1))) * norm;
+        *s += get(x + ri + 1) - get(x - ri);
+    };
+    // Inside [r + 1, n − r − 1) every index is in the line: no edge tests there.
+    let (lo, hi) = ((r + 1).min(n), n.saturating_sub(r + 1).max((r + 1).min(n)));
+    for i in 0..lo {
+        edge(i, &mut s, dst);
+    }
+    for i in lo..hi {
+        let (a, b) = (src[i + r + 1], src[i - r - 1]);
+        dst[i] = (s + alpha * (a + b)) * norm;
+        s += a - src[i - r];
+    }
+    for i in hi..n {
+        edge(i, &mut s, dst);
+    }
+}
+
+/// One extended-box pass (zeros beyond the border) of the `w x h` image `img`, in place: rows
+/// into `tmp`, then columns back as running sums of whole rows in `acc` (contiguous, so the
+/// compiler vectorises them).
+fn blur_zero(
+    img: &mut [f32],
+    tmp: &mut [f32],
+    acc: &mut [f32],
+    w: usize,
+    h: usize,
+    r: usize,
+    alpha: f32,
+) {
+    for (s, d) in img.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
+        line_zero(s, d, r, alpha);
+    }
+    let norm = 1.0 / ((2 * r + 1) as f32 + 2.0 * alpha);
+    let acc = &mut acc[..w];
+    acc.fill(0.0);
+    for row in tmp.chunks_exact(w).take(r + 1) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += v;
+        }
+    }
+    let row = |k: isize| -> Option<&[f32]> {
+        (k >= 0 && (k as usize) < h).then(|| &tmp[k as usize * w..(k as usize + 1) * w])
+    };
+    let ri = r as isize;
+    for y in 0..h {
+        let yi = y as isize;
+        let out = &mut img[y * w..(y + 1) * w];
+        let (before, after) = (row(yi - ri - 1), row(yi + ri + 1));
+        match (before, after) {
+            (Some(b), Some(a)) => {
+                for (((o, &s), &b), &a) in out.iter_mut().zip(acc.iter()).zip(b).zip(a) {
+                    *o = (s + alpha * (b + a)) * norm;
+                }
+            }
+            (Some(e), None) | (None, Some(e)) => {
+                for ((o, &s), &e) in out.iter_mut().zip(acc.iter()).zip(e) {
+                    *o = (s + alpha * e) * norm;
+                }
+            }
+            (None, None) => {
+                for (o, &s) in out.iter_mut().zip(acc.iter()) {
+                    *o = s * norm;
+                }
+            }
+        }
+        if let Some(a) = after {
+            for (s, &v) in acc.iter_mut().zip(a) {
+                *s += v;
+            }
+        }
+        if let Some(b) = row(yi - ri) {
+            for (s, &v) in acc.iter_mut().zip(b) {
+                *s -= v;
+            }
+        }
     }
 }
 
@@ -131,7 +229,7 @@ mod tests {
         let img: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 11) as f32).collect();
         let mut fast = img.clone();
         let mut tmp = vec![0.0; w * h];
-        box_blur(&mut fast, &mut tmp, w, h, r, Edge::Clamp);
+        box_blur(&mut fast, &mut tmp, w, h, r);
         let at = |x: isize, y: isize| {
             img[(y.clamp(0, h as isize - 1) as usize) * w + x.clamp(0, w as isize - 1) as usize]
         };
@@ -153,17 +251,17 @@ mod tests {
     #[test]
     fn three_extended_boxes_have_the_asked_variance() {
         for sigma in [0.8, 2.0, 7.3, 8.0, 9.99, 12.5] {
-            let (w, h) = (129, 1);
-            let mut img = vec![0.0f32; w];
-            img[64] = 1.0;
-            let mut tmp = vec![0.0; w];
+            let n = 129;
+            let mut a = vec![0.0f32; n];
+            a[64] = 1.0;
+            let mut b = vec![0.0f32; n];
             let (r, alpha) = extended_box_for(sigma);
             for _ in 0..3 {
-                extended_box_blur(&mut img, &mut tmp, w, h, r, alpha, Edge::Zero);
+                line_zero(&a, &mut b, r, alpha);
+                std::mem::swap(&mut a, &mut b);
             }
-            // (One row: the column passes only scale it.)
-            let mass: f64 = img.iter().map(|&v| f64::from(v)).sum();
-            let var: f64 = img
+            let mass: f64 = a.iter().map(|&v| f64::from(v)).sum();
+            let var: f64 = a
                 .iter()
                 .enumerate()
                 .map(|(i, &v)| f64::from(v) * (i as f64 - 64.0).powi(2))
@@ -176,6 +274,35 @@ mod tests {
                 "σ {sigma}: {}",
                 var.sqrt()
             );
+            assert!((mass - 1.0).abs() < 1e-5, "σ {sigma}: mass {mass}");
+        }
+    }
+
+    #[test]
+    fn the_zero_edge_pass_matches_the_direct_sum() {
+        let (w, h, r, alpha) = (11, 7, 2, 0.3f32);
+        let img: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 11) as f32).collect();
+        let mut fast = img.clone();
+        let (mut tmp, mut acc) = (vec![0.0; w * h], vec![0.0; w]);
+        blur_zero(&mut fast, &mut tmp, &mut acc, w, h, r, alpha);
+        let weight = |d: isize| match d.unsigned_abs() {
+            k if k <= r => 1.0,
+            k if k == r + 1 => alpha,
+            _ => 0.0,
+        };
+        let norm = (2 * r + 1) as f32 + 2.0 * alpha;
+        for y in 0..h as isize {
+            for x in 0..w as isize {
+                let mut s = 0.0;
+                for yy in 0..h as isize {
+                    for xx in 0..w as isize {
+                        s += weight(xx - x) * weight(yy - y) * img[yy as usize * w + xx as usize];
+                    }
+                }
+                let want = s / (norm * norm);
+                let got = fast[y as usize * w + x as usize];
+                assert!((got - want).abs() < 1e-4, "({x}, {y}): {got} vs {want}");
+            }
         }
     }
 
@@ -193,9 +320,8 @@ mod tests {
             .map(|i| 100.0 + 0.5 * (i % w) as f32 + texture(i % w, i / w))
             .collect();
         let mut dst = vec![0.0; w * h];
-        let mut tmp = vec![0.0; w * h];
-        let mut den = vec![0.0; w * h];
-        high_pass(&src, None, &mut dst, &mut tmp, &mut den, w, h, 4.0);
+        let mut hp = HighPass::new(w, h);
+        hp.apply(&src, None, &mut dst, 4.0);
         // Away from the border, the ramp and the mean are gone, the texture stays (a window cut
         // by the border centres its mean inside: a ramp leaves a bias there).
         for y in 16..48 {
@@ -213,16 +339,7 @@ mod tests {
             }
         }
         let mut masked = vec![0.0; w * h];
-        high_pass(
-            &blocked,
-            Some(&usable),
-            &mut masked,
-            &mut tmp,
-            &mut den,
-            w,
-            h,
-            4.0,
-        );
+        hp.apply(&blocked, Some(&usable), &mut masked, 4.0);
         for y in 8..24 {
             for x in 8..24 {
                 let d = masked[y * w + x] - texture(x, y);

@@ -18,11 +18,11 @@ const OVERALL_TARGET: f64 = 99.0;
 /// Issue 14's per-condition success target, %.
 const CONDITION_TARGET: f64 = 95.0;
 /// Floor of the `mixed` condition's success reached (11 of 12 = 91.7 %; target 95 %). The
-/// failure, r121 (tilt, defocus, occluder), has 1/κ off by 2 %.
+/// failure, r121 (tilt, defocus, occluder), has 1/κ off by 1.9 %.
 const MIXED_SUCCESS_FLOOR: f64 = 91.6;
-/// Floor of `mixed`'s median |e_xy| reached (0.230 px; target 0.15 px), with 0.02 px for the
+/// Floor of `mixed`'s median |e_xy| reached (0.194 px; target 0.15 px), with 0.02 px for the
 /// FFT's CPU-dependent rounding.
-const MIXED_MEDIAN_FLOOR_PX: f64 = 0.25;
+const MIXED_MEDIAN_FLOOR_PX: f64 = 0.22;
 /// Fewest pairs of a condition for its median to be held to a bound: the targets are medians
 /// over the full bank's 12 pairs per condition, not one pair's error (the in-repository subset
 /// holds one per condition, and is held to success only).

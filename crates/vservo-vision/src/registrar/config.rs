@@ -63,21 +63,23 @@ pub struct Config {
     /// intensities alone weighs that variation by where the texture is (up to 3 % in scale at
     /// 5° of tilt on the realism bank).
     pub projective: bool,
-    /// Width (px) of the Gaussian whose blur is subtracted from both images before the
-    /// full-resolution refinement compares them (0 = the intensities themselves; default N/32,
-    /// 8 px at N = 256).
-    /// The half-resolution level compares intensities (its basin is the wider), and the
-    /// confidence correlates intensities too.
+    /// Width σ (px, in the key) of the Gaussian whose blur is subtracted from both images
+    /// before the full-resolution refinement compares them (0 = the intensities themselves;
+    /// default N/32, 8 px at N = 256). The current image's σ is scaled by the warp's scale, so
+    /// both images lose the same band of the scene; the local mean is normalised at the border
+    /// and under a mask, and samples within σ of either image's border are left out. The
+    /// half-resolution level compares intensities (its basin is the wider), and the confidence
+    /// correlates intensities too.
     ///
     /// Why: what a real camera adds at low spatial frequency (vignetting, a light's shading
     /// ramp, a dimming that is not uniform over the view) is not the single gain and offset of
-    /// the photometric model, and it pulls the geometry. Measured (session 7): the workshop
-    /// video's first frames against frame 0 were off by up to 0.56 px and 0.75 % in scale (the
-    /// POC alone 0.15 px), 0.05 px and 0.02 % with σ = 8; `vservo extract` of that video from
-    /// 1.9 px and 1.4 % to 0.36 px and 0.34 %; realism bank 130 → 131 of 132 (σ 4: 130, 16 and
-    /// 32: 129 with a high-passed coarse level too). Clean bank median |e_xy| 0.0062 →
-    /// 0.0089 px, p95 0.015 → 0.047 px (its long-wave texture loses some of its signal),
-    /// within the first registration issue's 0.03 / 0.10 px.
+    /// the photometric model, and it pulls the geometry. Measured (session 7, figures and steps
+    /// in `docs/measurements.md`): the workshop video's first frames against frame 0 were off by
+    /// up to 0.56 px and 0.75 % in scale (the POC alone 0.15 px), 0.05 px and 0.02 % with
+    /// σ = 8; realism bank 130 → 131 of 132; clean bank |e_xy| median / p95 0.0062 / 0.015 →
+    /// 0.0069 / 0.027 px (its long-wave texture loses some signal), within the first
+    /// registration issue's 0.03 / 0.10 px. Cost: one high-pass of the current image per scale
+    /// tried (`vservo bench`: about +20 % per registration).
     pub refine_highpass_sigma_px: f64,
     /// A refinement that moves some pixel farther than this from the POC estimate is rejected
     /// (px, default 16: the coarse level and the robust weights widen the basin well beyond the

@@ -4,7 +4,7 @@
 use rustfft::num_complex::Complex64;
 
 use super::{MASK_TAPER_PX, Registrar};
-use crate::filter::{Edge, box_blur};
+use crate::filter::box_blur;
 use crate::refine::{self, Warp};
 use crate::warp::bicubic;
 use crate::{ImageView, VisionError};
@@ -64,7 +64,7 @@ impl Registrar {
         // and next to the mask and reaches 1 about MASK_TAPER_PX px away.
         let r = MASK_TAPER_PX / 2;
         for _ in 0..2 {
-            box_blur(&mut self.keep, &mut self.keep_tmp, w, h, r, Edge::Clamp);
+            box_blur(&mut self.keep, &mut self.keep_tmp, w, h, r);
         }
         for (k, &u) in self.keep.iter_mut().zip(&self.cur_usable) {
             *k = if u {
@@ -153,25 +153,11 @@ impl Registrar {
         }
         // Patches only: a pixel is static when most of its 7x7 neighbourhood is, and the
         // patch is widened by the blur's second pass.
-        box_blur(
-            &mut self.keep_tmp,
-            &mut self.static_tmp,
-            w,
-            h,
-            3,
-            Edge::Clamp,
-        );
+        box_blur(&mut self.keep_tmp, &mut self.static_tmp, w, h, 3);
         for v in &mut self.keep_tmp {
             *v = if *v > 0.4 { 1.0 } else { 0.0 };
         }
-        box_blur(
-            &mut self.keep_tmp,
-            &mut self.static_tmp,
-            w,
-            h,
-            2,
-            Edge::Clamp,
-        );
+        box_blur(&mut self.keep_tmp, &mut self.static_tmp, w, h, 2);
         let mut found = 0usize;
         for ((u, &user), &st) in self
             .frame_usable

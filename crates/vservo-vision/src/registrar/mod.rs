@@ -19,7 +19,7 @@ use rustfft::num_complex::{Complex32, Complex64};
 use vservo_geometry::Feature;
 
 use crate::fft2::RealFft2;
-use crate::filter::high_pass;
+use crate::filter::HighPass;
 use crate::poc::{Peak, Second, cross_power, find_peak, find_peaks, gaussian_weights};
 use crate::refine::{self, KeyLevel, Scratch, Warp};
 use crate::warp::bilinear;
@@ -154,8 +154,7 @@ pub struct Registrar {
     cur_r_sigma: f64,
     cur_half: Vec<f32>,
     /// Scratch of the high-pass filter.
-    filter_tmp: Vec<f32>,
-    filter_den: Vec<f32>,
+    high_pass: HighPass,
     windowed: Vec<f32>,
     scratch: Scratch,
     key_spec: Vec<Complex32>,
@@ -310,8 +309,7 @@ impl Registrar {
             cur_r: vec![0.0; w * h],
             cur_r_sigma: f64::NAN,
             cur_half: vec![0.0; (w / 2) * (h / 2)],
-            filter_tmp: vec![0.0; w * h],
-            filter_den: vec![0.0; w * h],
+            high_pass: HighPass::new(w, h),
             windowed: vec![0.0; w * h],
             scratch: Scratch::new(w * h),
             key_spec: vec![Complex32::new(0.0, 0.0); spec_len],
@@ -370,16 +368,8 @@ impl Registrar {
         let [full, coarse] = &mut self.levels;
         let sigma = self.cfg.refine_highpass_sigma_px;
         let usable = self.has_mask.then_some(&self.cur_usable[..]);
-        high_pass(
-            &full.key,
-            usable,
-            &mut full.rkey,
-            &mut self.filter_tmp,
-            &mut self.filter_den,
-            self.w,
-            self.h,
-            sigma,
-        );
+        self.high_pass
+            .apply(&full.key, usable, &mut full.rkey, sigma);
         refine::half(&full.key, self.w, self.h, &mut coarse.key);
         // The coarse level compares intensities (see `refine_from`).
         coarse.rkey.copy_from_slice(&coarse.key);
@@ -632,16 +622,8 @@ impl Registrar {
             return;
         }
         let usable = self.has_mask.then_some(&self.cur_usable[..]);
-        high_pass(
-            &self.cur,
-            usable,
-            &mut self.cur_r,
-            &mut self.filter_tmp,
-            &mut self.filter_den,
-            self.w,
-            self.h,
-            sigma,
-        );
+        self.high_pass
+            .apply(&self.cur, usable, &mut self.cur_r, sigma);
         self.cur_r_sigma = sigma;
     }
 
