@@ -67,7 +67,11 @@ pub const KEY: Pose = Pose::new(0.0, 0.0, 0.25, 0.0);
 
 /// A fresh (emptied) temporary folder for one test of this process.
 pub fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("vservo-test-{name}-{}", std::process::id()));
+    // A counter too: tests of one binary run in threads of one process, and two of them may
+    // ask for the same name (one removed the other's folder under it).
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let k = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("vservo-test-{name}-{}-{k}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
     dir

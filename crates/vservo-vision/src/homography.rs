@@ -111,8 +111,9 @@ pub(crate) fn refine_homography(
         scratch.samples.clear();
         let mut total = 0usize;
         let st = stride as f64;
-        let m = p.margin.clamp(1, w.min(h) / 4);
-        let (lo, hi_x, hi_y) = (m as f64, (w - 1 - m) as f64, (h - 1 - m) as f64);
+        let m = p.margin.0.clamp(1, w.min(h) / 4);
+        let mc = p.margin.1.clamp(1, w.min(h) / 4);
+        let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
         for y in (m..h - m).step_by(stride) {
             let v = y as f64 - cy;
             let u0 = m as f64 - cx;

@@ -119,9 +119,10 @@ pub(crate) struct Params {
     pub(crate) stride: usize,
     pub(crate) robust: Robust,
     pub(crate) photometric: bool,
-    /// Key pixels and current positions closer than this to their image's border are left
-    /// out (px): where the high-pass filter's window was cut by the border.
-    pub(crate) margin: usize,
+    /// Key pixels closer than `margin.0` to the key's border and current positions closer than
+    /// `margin.1` to the current image's are left out (px): where the high-pass filter's
+    /// window was cut by the border (its width differs between the images with the scale).
+    pub(crate) margin: (usize, usize),
 }
 
 /// Per-call scratch of [`refine`], sized once for the largest level.
@@ -182,7 +183,7 @@ pub(crate) fn quality(
         cur_usable,
         warp,
         stride,
-        0,
+        (0, 0),
         &mut scratch.samples,
     );
     let (w, h) = (level.w, level.h);
@@ -238,7 +239,7 @@ fn sample(
     cur_usable: Option<&[bool]>,
     warp: Warp,
     stride: usize,
-    margin: usize,
+    margin: (usize, usize),
     out: &mut Vec<(u32, f32)>,
 ) -> usize {
     let (w, h) = (level.w, level.h);
@@ -247,8 +248,9 @@ fn sample(
     let (sx, sy) = (bx * stride as f64, by * stride as f64);
     out.clear();
     let mut total = 0;
-    let m = margin.clamp(1, w.min(h) / 4);
-    let (lo, hi_x, hi_y) = (m as f64, (w - 1 - m) as f64, (h - 1 - m) as f64);
+    let m = margin.0.clamp(1, w.min(h) / 4);
+    let mc = margin.1.clamp(1, w.min(h) / 4);
+    let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
     for y in (m..h - m).step_by(stride) {
         let q0 = Complex64::new(m as f64 - cx, y as f64 - cy);
         let p0 = warp.b * q0 + warp.c;

@@ -76,8 +76,6 @@ impl Registrar {
             photometric: self.cfg.photometric,
             margin,
         };
-        // Where the high-pass window was cut by the border, key and current disagree.
-        let fine_margin = self.cfg.refine_highpass_sigma_px.ceil() as usize;
         let (mut start, mut gain, mut offset, mut iterations) = (coarse, 1.0, 0.0, 0);
         if self.cfg.refine_coarse_iterations > 0 && self.cfg.refine_iterations > 0 {
             // The coarse level compares intensities: its basin is wide where the high-pass one's
@@ -90,12 +88,32 @@ impl Registrar {
                 coarse.scaled(2.0),
                 1.0,
                 0.0,
-                params(self.cfg.refine_coarse_iterations, self.cfg.refine_stride, 0),
+                params(
+                    self.cfg.refine_coarse_iterations,
+                    self.cfg.refine_stride,
+                    (0, 0),
+                ),
                 &mut self.scratch,
             );
             start = r.warp.scaled(0.5);
             (gain, offset, iterations) = (r.gain, r.offset, r.iterations);
         }
+        // The intensity model of the coarse level is what the registration reports; the
+        // high-passed images of the fine level have no offset (their local mean is 0).
+        let high_passed = self.cfg.refine_highpass_sigma_px > 0.0;
+        let raw_photometric = (gain, offset);
+        let coarse_photometric =
+            (self.cfg.refine_coarse_iterations > 0 && high_passed).then_some(raw_photometric);
+        if high_passed {
+            offset = 0.0;
+        }
+        // Where the high-pass window was cut by the border, key and current disagree; the
+        // current image's window is the key's times the scale.
+        let sigma = self.cfg.refine_highpass_sigma_px;
+        let fine_margin = (
+            sigma.ceil() as usize,
+            (sigma * start.b.norm()).ceil() as usize,
+        );
         let fine_params = params(
             self.cfg.refine_iterations,
             self.cfg.refine_stride,
@@ -106,7 +124,7 @@ impl Registrar {
         }
         let static_found = self.cfg.static_suppression
             && self.cfg.refine_iterations > 0
-            && self.suppress_static(start, gain, offset);
+            && self.suppress_static(start, raw_photometric.0, raw_photometric.1);
         let frame_mask = (self.has_mask || static_found).then_some(&self.frame_usable[..]);
         let mut fine = start;
         if self.cfg.refine_iterations == 0 {
@@ -162,6 +180,9 @@ impl Registrar {
         );
         if static_found {
             self.levels[0].usable.copy_from_slice(&self.cur_usable);
+        }
+        if let Some(p) = coarse_photometric {
+            (gain, offset) = p;
         }
         let (xi_x, xi_y, inv_kappa, theta) = warp.to_feature();
         let feature = Feature::new(

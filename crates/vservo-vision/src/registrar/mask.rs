@@ -28,6 +28,7 @@ impl Registrar {
             self.keep.fill(1.0);
             self.cur_usable.fill(true);
             self.cur_usable_half.fill(true);
+            self.frame_usable.fill(true);
             self.levels[0].usable.fill(true);
             self.levels[1].usable.fill(true);
             if self.key_set {
@@ -50,6 +51,10 @@ impl Registrar {
                 kept += usize::from(k);
                 self.cur_usable[y * w + x] = k;
             }
+        }
+        // A mask that ignores nothing is no mask (the same registration, bit for bit).
+        if kept == w * h {
+            return self.set_mask(None);
         }
         if kept * 4 < w * h {
             return Err(VisionError::MaskTooLarge {
@@ -85,6 +90,9 @@ impl Registrar {
             *o = a * k;
         }
         refine::half_mask(&self.cur_usable, w, h, &mut self.cur_usable_half);
+        // The current image's side of the mask at full resolution (the static-pattern estimate
+        // adds to it per frame).
+        self.frame_usable.copy_from_slice(&self.cur_usable);
         self.levels[0].usable.copy_from_slice(&self.cur_usable);
         self.levels[1].usable.copy_from_slice(&self.cur_usable_half);
         self.has_mask = true;
@@ -102,6 +110,8 @@ impl Registrar {
     /// then the same).
     pub(super) fn suppress_static(&mut self, warp: Warp, gain: f64, offset: f64) -> bool {
         let (w, h) = (self.w, self.h);
+        // No patch of an earlier frame stays, whatever this one finds.
+        self.frame_usable.copy_from_slice(&self.cur_usable);
         let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
         let corner = Complex64::new(cx, cy);
         let far = [corner, corner.conj(), -corner, -corner.conj()]

@@ -80,8 +80,10 @@ pub struct Registration {
     pub confidence: f64,
     /// Gauss-Newton steps taken by the refinement (both levels).
     pub refine_iterations: usize,
-    /// Photometric model of the refinement, `key ≈ gain·current + offset` (1 and 0 when
-    /// [`Config::photometric`] is off).
+    /// Photometric model of the refinement on the intensities, `key ≈ gain·current + offset`
+    /// (1 and 0 when [`Config::photometric`] is off). When the full-resolution level compares
+    /// high-passed images ([`Config::refine_highpass_sigma_px`]), the half-resolution level's
+    /// model, which is in gray levels.
     pub gain: f64,
     /// Offset of the photometric model, gray levels.
     pub offset: f64,
@@ -232,6 +234,12 @@ impl Registrar {
         }
         if cfg.refine_tolerance_px.is_nan() || cfg.refine_tolerance_px < 0.0 {
             return bad("refine_tolerance_px", cfg.refine_tolerance_px);
+        }
+        // 0 (off), or a blur between half a pixel and a quarter of the view: a smaller one
+        // leaves (nearly) nothing of the images, a larger one is wider than the view.
+        let hp = cfg.refine_highpass_sigma_px;
+        if !(hp == 0.0 || (hp >= 0.5 && hp <= n / 4.0)) {
+            return bad("refine_highpass_sigma_px", hp);
         }
         let (lr, lc) = (cfg.log_polar_rows, cfg.log_polar_cols);
         let fft = RealFft2::new(w, h);
