@@ -333,8 +333,8 @@ fn extract_takes_its_settings_from_a_config_file() {
 /// Issue 14: the workshop teaching video of the realism bank (light dimming and moving, motion
 /// blur, a hand over frames 40-55, JPEG, vignetting, noise) stays within 1 px, 0.5 % and 0.5°
 /// of its truth at every frame that is not occluded; an occluded frame is within those bounds
-/// too or marked interpolated. Skips without the full bank (the repository's subset has no
-/// video), except under `CI=true`.
+/// too or marked interpolated. Skips on the repository's subset of the bank, which has no video;
+/// fails when `VSERVO_REALISM_BANK` names a bank without it.
 #[test]
 fn extract_of_the_workshop_video_stays_within_issue_14_bounds() {
     let Some(realism) = vservo_testkit::pairs::realism_bank() else {
@@ -342,8 +342,13 @@ fn extract_of_the_workshop_video_stays_within_issue_14_bounds() {
     };
     let video = realism.join("videos/workshop");
     if !video.join("truth.csv").is_file() {
+        // A bank named by VSERVO_REALISM_BANK must hold it; the in-repository subset holds
+        // no video (the fresh-clone run).
         let msg = format!("no workshop video at {}", video.display());
-        assert!(std::env::var("CI").as_deref() != Ok("true"), "{msg}");
+        assert!(
+            std::env::var_os("VSERVO_REALISM_BANK").is_none(),
+            "{msg} (VSERVO_REALISM_BANK names the full bank)"
+        );
         println!("SKIPPED: {msg}");
         return;
     }
