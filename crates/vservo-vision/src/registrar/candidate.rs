@@ -100,7 +100,8 @@ impl Registrar {
         }
         // The intensity model of the coarse level is what the registration reports; the
         // high-passed images of the fine level have no offset (their local mean is 0).
-        let high_passed = self.cfg.refine_highpass_sigma_px > 0.0;
+        let sigma = self.cfg.refine_highpass_sigma_px;
+        let high_passed = sigma > 0.0;
         let raw_photometric = (gain, offset);
         let coarse_photometric =
             (self.cfg.refine_coarse_iterations > 0 && high_passed).then_some(raw_photometric);
@@ -109,7 +110,6 @@ impl Registrar {
         }
         // Where the high-pass window was cut by the border, key and current disagree; the
         // current image's window is the key's times the scale.
-        let sigma = self.cfg.refine_highpass_sigma_px;
         let fine_margin = (
             sigma.ceil() as usize,
             (sigma * start.b.norm()).ceil() as usize,
