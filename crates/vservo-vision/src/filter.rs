@@ -89,9 +89,7 @@ impl HighPass {
         match usable {
             None => {
                 dst.copy_from_slice(src);
-                for _ in 0..3 {
-                    blur_zero(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                }
+                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
                 // The weight of the image inside the window is separable: one profile per axis.
                 self.prof_x.fill(1.0);
                 self.prof_y.fill(1.0);
@@ -113,10 +111,8 @@ impl HighPass {
                 for (((d, c), &s), &u) in dst.iter_mut().zip(self.den.iter_mut()).zip(src).zip(m) {
                     (*d, *c) = if u { (s, 1.0) } else { (0.0, 0.0) };
                 }
-                for _ in 0..3 {
-                    blur_zero(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                    blur_zero(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                }
+                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                blur3(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
                 for (((d, &c), &s), &u) in dst.iter_mut().zip(&self.den).zip(src).zip(m) {
                     *d = if u && c > 1e-3 { s - *d / c } else { 0.0 };
                 }
@@ -158,10 +154,15 @@ fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
     }
 }
 
-/// One extended-box pass (zeros beyond the border) of the `w x h` image `img`, in place: rows
-/// into `tmp`, then columns back as running sums of whole rows in `acc` (contiguous, so the
-/// compiler vectorises them).
-fn blur_zero(
+/// Three extended-box passes (zeros beyond the border) along both axes of the `w x h` image
+/// `img`, in place; `tmp` (`w·h`) and `acc` (`max(w, h)`) are scratch.
+///
+/// Every pass runs down the columns as running sums of whole rows (contiguous, so the compiler
+/// vectorises them): three down the columns, a transpose, three down the former rows, a
+/// transpose back. The passes are linear with zero edges, so their order does not matter; a
+/// running sum along a row is one serial chain of additions (issue 16: the row passes were
+/// ~7 % of a registration).
+fn blur3(
     img: &mut [f32],
     tmp: &mut [f32],
     acc: &mut [f32],
@@ -170,24 +171,42 @@ fn blur_zero(
     r: usize,
     alpha: f32,
 ) {
-    for (s, d) in img.chunks_exact(w).zip(tmp.chunks_exact_mut(w)) {
-        line_zero(s, d, r, alpha);
-    }
+    column_pass(img, tmp, acc, w, h, r, alpha);
+    column_pass(tmp, img, acc, w, h, r, alpha);
+    column_pass(img, tmp, acc, w, h, r, alpha);
+    transpose::transpose(tmp, img, w, h);
+    column_pass(img, tmp, acc, h, w, r, alpha);
+    column_pass(tmp, img, acc, h, w, r, alpha);
+    column_pass(img, tmp, acc, h, w, r, alpha);
+    transpose::transpose(tmp, img, h, w);
+}
+
+/// One extended-box pass (zeros beyond the border) down the columns of the `w x h` image
+/// `src` into `dst`, as running sums of whole rows in `acc`.
+fn column_pass(
+    src: &[f32],
+    dst: &mut [f32],
+    acc: &mut [f32],
+    w: usize,
+    h: usize,
+    r: usize,
+    alpha: f32,
+) {
     let norm = 1.0 / ((2 * r + 1) as f32 + 2.0 * alpha);
     let acc = &mut acc[..w];
     acc.fill(0.0);
-    for row in tmp.chunks_exact(w).take(r + 1) {
+    for row in src.chunks_exact(w).take(r + 1) {
         for (a, &v) in acc.iter_mut().zip(row) {
             *a += v;
         }
     }
     let row = |k: isize| -> Option<&[f32]> {
-        (k >= 0 && (k as usize) < h).then(|| &tmp[k as usize * w..(k as usize + 1) * w])
+        (k >= 0 && (k as usize) < h).then(|| &src[k as usize * w..(k as usize + 1) * w])
     };
     let ri = r as isize;
     for y in 0..h {
         let yi = y as isize;
-        let out = &mut img[y * w..(y + 1) * w];
+        let out = &mut dst[y * w..(y + 1) * w];
         let (before, after) = (row(yi - ri - 1), row(yi + ri + 1));
         match (before, after) {
             (Some(b), Some(a)) => {
@@ -279,30 +298,42 @@ mod tests {
     }
 
     #[test]
-    fn the_zero_edge_pass_matches_the_direct_sum() {
+    fn three_zero_edge_passes_match_the_direct_sums() {
         let (w, h, r, alpha) = (11, 7, 2, 0.3f32);
         let img: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 11) as f32).collect();
         let mut fast = img.clone();
-        let (mut tmp, mut acc) = (vec![0.0; w * h], vec![0.0; w]);
-        blur_zero(&mut fast, &mut tmp, &mut acc, w, h, r, alpha);
+        let (mut tmp, mut acc) = (vec![0.0; w * h], vec![0.0; w.max(h)]);
+        blur3(&mut fast, &mut tmp, &mut acc, w, h, r, alpha);
         let weight = |d: isize| match d.unsigned_abs() {
             k if k <= r => 1.0,
             k if k == r + 1 => alpha,
             _ => 0.0,
         };
         let norm = (2 * r + 1) as f32 + 2.0 * alpha;
-        for y in 0..h as isize {
-            for x in 0..w as isize {
-                let mut s = 0.0;
-                for yy in 0..h as isize {
-                    for xx in 0..w as isize {
-                        s += weight(xx - x) * weight(yy - y) * img[yy as usize * w + xx as usize];
+        let mut want = img.clone();
+        for _ in 0..3 {
+            let prev = want.clone();
+            for y in 0..h as isize {
+                for x in 0..w as isize {
+                    let mut s = 0.0;
+                    for yy in 0..h as isize {
+                        for xx in 0..w as isize {
+                            s += weight(xx - x)
+                                * weight(yy - y)
+                                * prev[yy as usize * w + xx as usize];
+                        }
                     }
+                    want[y as usize * w + x as usize] = s / (norm * norm);
                 }
-                let want = s / (norm * norm);
-                let got = fast[y as usize * w + x as usize];
-                assert!((got - want).abs() < 1e-4, "({x}, {y}): {got} vs {want}");
             }
+        }
+        for (i, (got, want)) in fast.iter().zip(&want).enumerate() {
+            assert!(
+                (got - want).abs() < 1e-4,
+                "({}, {}): {got} vs {want}",
+                i % w,
+                i / w
+            );
         }
     }
 

@@ -11,8 +11,8 @@
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
-    KeyLevel, Moments, Params, Robust, Scratch, Warp, accumulate, flush, robust_sigma, solve,
-    weight,
+    KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, accumulate, flush, robust_sigma,
+    solve, weight,
 };
 use crate::warp::bicubic;
 
@@ -140,11 +140,16 @@ pub(crate) fn refine_homography(
                     continue;
                 };
                 if let Some(m) = cur_usable
-                    && !m[(qy + 0.5) as usize * w + (qx + 0.5) as usize]
+                    && !m[(qy + 0.5) as i32 as usize * w + (qx + 0.5) as i32 as usize]
                 {
                     continue;
                 }
-                scratch.samples.push((i as u32, val));
+                scratch.samples.push(Sample {
+                    i: i as u32,
+                    x: x as u16,
+                    y: y as u16,
+                    v: val,
+                });
             }
         }
         let n = scratch.samples.len();
@@ -162,7 +167,7 @@ pub(crate) fn refine_homography(
         let mut row_h = [[0.0f32; 8]; 8];
         let mut row_b = [0.0f32; 8];
         let mut moments = Moments::default();
-        for (k, &(i, val)) in scratch.samples.iter().enumerate() {
+        for (k, &Sample { i, x, y, v: val }) in scratch.samples.iter().enumerate() {
             let iu = i as usize;
             let e = gf * val + of - level.rkey[iu];
             let wt = weight(p.robust, e, sigma);
@@ -172,8 +177,8 @@ pub(crate) fn refine_homography(
             // ∇f from the similarity's steepest-descent images (columns 2, 3 are gx, gy).
             let sd = level.sd[iu];
             let (gx, gy) = (sd[2], sd[3]);
-            let u = (iu % w) as f32 - cx as f32;
-            let v = (iu / w) as f32 - cy as f32;
+            let u = f32::from(x) - cx as f32;
+            let v = f32::from(y) - cy as f32;
             let (un, vn) = (u / l, v / l);
             // ∂W/∂d at identity for ΔH = [[1+d0, d1, d2], [d3, 1+d4, d5], [d6/L, d7/L, 1]].
             let proj = -(gx * u + gy * v);

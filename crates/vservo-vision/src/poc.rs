@@ -60,26 +60,78 @@ pub(crate) fn cross_power(
     out: &mut [Complex32],
 ) {
     match second {
-        Second::Conj => {
-            for (((o, &x), &y), &wt) in out.iter_mut().zip(a).zip(b).zip(weight) {
-                *o = normalise(x * y.conj(), wt);
-            }
-        }
-        Second::Rotated180(phase) => {
-            for ((((o, &x), &y), &wt), &ph) in out.iter_mut().zip(a).zip(b).zip(weight).zip(phase) {
-                *o = normalise(x * y * ph, wt);
-            }
-        }
+        Second::Conj => normalised_products::<false>(a, b, b, weight, out),
+        Second::Rotated180(phase) => normalised_products::<true>(a, b, phase, weight, out),
     }
 }
 
+/// Bins per block of [`normalised_products`].
+const LANES: usize = 8;
+
+/// `out = weight·z/|z|` with `z = a·conj(b)` (`ROTATED` false; `phase` unused) or `z =
+/// a·b·phase`, block by block: the products are split into real and imaginary arrays so that
+/// the square roots and divisions run as vector instructions (issue 16: bin by bin they were
+/// ~8 % of a registration, bound by the latency of one scalar square root and division each).
+fn normalised_products<const ROTATED: bool>(
+    a: &[Complex32],
+    b: &[Complex32],
+    phase: &[Complex32],
+    weight: &[f32],
+    out: &mut [Complex32],
+) {
+    let product = |x: Complex32, y: Complex32, ph: Complex32| {
+        if ROTATED { x * y * ph } else { x * y.conj() }
+    };
+    let (mut re, mut im, mut s) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
+    let mut o = out.chunks_exact_mut(LANES);
+    let mut a = a.chunks_exact(LANES);
+    let mut b = b.chunks_exact(LANES);
+    let mut ph = phase.chunks_exact(LANES);
+    let mut wt = weight.chunks_exact(LANES);
+    for ((((o, a), b), ph), wt) in (&mut o).zip(&mut a).zip(&mut b).zip(&mut ph).zip(&mut wt) {
+        for l in 0..LANES {
+            let z = product(a[l], b[l], if ROTATED { ph[l] } else { a[l] });
+            (re[l], im[l]) = (z.re, z.im);
+        }
+        for l in 0..LANES {
+            s[l] = scale(re[l] * re[l] + im[l] * im[l], wt[l]);
+        }
+        for l in 0..LANES {
+            o[l] = scaled(re[l], im[l], s[l]);
+        }
+    }
+    let tails = o
+        .into_remainder()
+        .iter_mut()
+        .zip(a.remainder())
+        .zip(b.remainder())
+        .zip(ph.remainder())
+        .zip(wt.remainder());
+    for ((((o, &x), &y), &p), &w) in tails {
+        let z = product(x, y, p);
+        *o = scaled(z.re, z.im, scale(z.norm_sqr(), w));
+    }
+}
+
+/// `s·(re + i·im)`, exactly 0 where `s` is (so a non-finite product gives 0, not NaN).
 #[inline]
-fn normalise(z: Complex32, weight: f32) -> Complex32 {
-    let m2 = z.norm_sqr();
-    if m2 > 1e-30 && m2.is_finite() {
-        z * (weight / m2.sqrt())
+fn scaled(re: f32, im: f32, s: f32) -> Complex32 {
+    let zero = s == 0.0;
+    Complex32::new(
+        if zero { 0.0 } else { re * s },
+        if zero { 0.0 } else { im * s },
+    )
+}
+
+/// `weight/√m2`, or 0 where `m2` (a squared magnitude) vanishes or is not finite.
+#[inline]
+fn scale(m2: f32, weight: f32) -> f32 {
+    // Computed unconditionally and selected (`&`, not `&&`): a branch keeps it scalar.
+    let q = weight / m2.sqrt();
+    if (m2 > 1e-30) & (m2 <= f32::MAX) {
+        q
     } else {
-        Complex32::new(0.0, 0.0)
+        0.0
     }
 }
 
@@ -98,15 +150,46 @@ pub(crate) struct Peak {
 /// log-parabola (exact for the Gaussian peak that [`gaussian_weights`] produces), with a plain
 /// parabola as fallback where a neighbour is not positive.
 pub(crate) fn find_peak(r: &[f32], w: usize, h: usize) -> Peak {
-    let mut best = 0usize;
-    let mut best_v = f32::NEG_INFINITY;
-    for (i, &v) in r.iter().enumerate() {
-        if v > best_v {
-            best_v = v;
-            best = i;
+    peak_at(r, w, h, argmax(r))
+}
+
+/// Index of the first largest value of `r` (NaN never wins; 0 when nothing beats −∞). Eight
+/// lanes of running maxima, then the first index holding the maximum: both passes vectorise,
+/// where a scalar arg-max loop does not (issue 16: ~10 % of a registration).
+#[allow(
+    clippy::float_cmp,
+    reason = "looks for the element that is exactly the maximum found"
+)]
+fn argmax(r: &[f32]) -> usize {
+    const L: usize = 8;
+    let mut lanes = [f32::NEG_INFINITY; L];
+    let chunks = r.chunks_exact(L);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (m, &v) in lanes.iter_mut().zip(c) {
+            *m = if v > *m { v } else { *m };
         }
     }
-    peak_at(r, w, h, best)
+    let mut best = f32::NEG_INFINITY;
+    for &v in lanes.iter().chain(tail) {
+        if v > best {
+            best = v;
+        }
+    }
+    if best == f32::NEG_INFINITY {
+        return 0;
+    }
+    // Block by block (a whole-block test is one vector compare), then within the block.
+    for (b, c) in r.chunks(L).enumerate() {
+        let mut hit = false;
+        for &v in c {
+            hit |= v == best;
+        }
+        if hit {
+            return b * L + c.iter().position(|&v| v == best).unwrap_or(0);
+        }
+    }
+    0
 }
 
 /// The `out.len()` highest local maxima (over the 8 periodic neighbours) of `r`, highest first,

@@ -125,10 +125,23 @@ pub(crate) struct Params {
     pub(crate) margin: (usize, usize),
 }
 
+/// One valid sample: a key pixel and the warped current image's value there.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Sample {
+    /// The key pixel's index, `y·w + x`.
+    pub(crate) i: u32,
+    /// Its column and row (an integer division per sample to recover them was ~15 % of the
+    /// projective refinement; issue 16).
+    pub(crate) x: u16,
+    pub(crate) y: u16,
+    /// The current image at the warped position.
+    pub(crate) v: f32,
+}
+
 /// Per-call scratch of [`refine`], sized once for the largest level.
 pub(crate) struct Scratch {
-    /// (key pixel index, warped current value) of the valid samples.
-    pub(crate) samples: Vec<(u32, f32)>,
+    /// The valid samples.
+    pub(crate) samples: Vec<Sample>,
     pub(crate) abs: Vec<f32>,
 }
 
@@ -188,9 +201,9 @@ pub(crate) fn quality(
     );
     let (w, h) = (level.w, level.h);
     let mut acc = [[0.0f64; 6]; B * B];
-    for &(i, v) in &scratch.samples {
+    for &Sample { i, x, y, v } in &scratch.samples {
         let i = i as usize;
-        let blk = ((i / w) * B / h) * B + (i % w) * B / w;
+        let blk = (usize::from(y) * B / h) * B + usize::from(x) * B / w;
         let f = f64::from(level.key[i]);
         let g = f64::from(v);
         let a = &mut acc[blk];
@@ -240,7 +253,7 @@ fn sample(
     warp: Warp,
     stride: usize,
     margin: (usize, usize),
-    out: &mut Vec<(u32, f32)>,
+    out: &mut Vec<Sample>,
 ) -> usize {
     let (w, h) = (level.w, level.h);
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
@@ -269,12 +282,17 @@ fn sample(
             };
             if let Some(m) = cur_usable {
                 // Inside the bicubic support, so the rounded position is a pixel.
-                let j = (qy + 0.5) as usize * w + (qx + 0.5) as usize;
+                let j = (qy + 0.5) as i32 as usize * w + (qx + 0.5) as i32 as usize;
                 if !m[j] {
                     continue;
                 }
             }
-            out.push((i as u32, val));
+            out.push(Sample {
+                i: i as u32,
+                x: x as u16,
+                y: y as u16,
+                v: val,
+            });
         }
     }
     total
@@ -283,7 +301,7 @@ fn sample(
 /// Robust σ of the residuals `gain·v + offset − f` (1.4826 × median |e|).
 pub(crate) fn robust_sigma(
     level: &KeyLevel,
-    samples: &[(u32, f32)],
+    samples: &[Sample],
     gain: f32,
     offset: f32,
     abs: &mut Vec<f32>,
@@ -294,7 +312,7 @@ pub(crate) fn robust_sigma(
         samples
             .iter()
             .step_by(4)
-            .map(|&(i, v)| (gain * v + offset - level.rkey[i as usize]).abs()),
+            .map(|s| (gain * s.v + offset - level.rkey[s.i as usize]).abs()),
     );
     if abs.is_empty() {
         return 0.0;
@@ -383,7 +401,7 @@ pub(crate) fn refine(
         let mut row_h = [[0.0f32; 4]; 4];
         let mut row_b = [0.0f32; 4];
         let mut moments = Moments::default();
-        for (k, &(i, v)) in scratch.samples.iter().enumerate() {
+        for (k, &Sample { i, v, .. }) in scratch.samples.iter().enumerate() {
             let i = i as usize;
             let e = gf * v + of - level.rkey[i];
             let wt = weight(robust, e, sigma);
@@ -487,7 +505,8 @@ pub(crate) fn clamp_gain(g: f64) -> f64 {
     g.clamp(1.0 / MAX_GAIN, MAX_GAIN)
 }
 
-/// Adds one weighted sample to the upper triangle of `JᵀWJ` and to `JᵀWe`.
+/// Adds one weighted sample to `JᵀWJ` (all of it: the square's rows vectorise, where the upper
+/// triangle's ragged rows stayed scalar; [`flush`] reads the upper triangle) and to `JᵀWe`.
 #[inline(always)]
 pub(crate) fn accumulate<const N: usize>(
     j: &[f32; N],
@@ -496,11 +515,11 @@ pub(crate) fn accumulate<const N: usize>(
     row_h: &mut [[f32; N]; N],
     row_b: &mut [f32; N],
 ) {
-    for r in 0..N {
+    for (r, row) in row_h.iter_mut().enumerate() {
         let jr = wt * j[r];
         row_b[r] += jr * e;
-        for c in r..N {
-            row_h[r][c] += jr * j[c];
+        for (h, &jc) in row.iter_mut().zip(j) {
+            *h += jr * jc;
         }
     }
 }

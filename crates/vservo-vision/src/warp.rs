@@ -1,6 +1,10 @@
 //! Image sampling at sub-pixel positions (pixel-index coordinates: pixel (c, r) sits at (c, r)).
 
-/// Bilinear sample of the `w x h` row-major image at `(x, y)`, or `None` outside the image.
+use rustfft::num_complex::Complex64;
+
+/// Bilinear sample of the `w x h` row-major image at `(x, y)`, or `None` outside the image: the
+/// oracle of [`warp_bilinear`]'s test.
+#[cfg(test)]
 #[inline]
 pub(crate) fn bilinear(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
     if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64) {
@@ -14,6 +18,89 @@ pub(crate) fn bilinear(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Optio
     let top = img[i] + tx * (img[i + 1] - img[i]);
     let bot = img[i + w] + tx * (img[i + w + 1] - img[i + w]);
     Some(top + ty * (bot - top))
+}
+
+/// Bilinear warp of the `w x h` image `src` by the similarity `p = b·q + c` (centred
+/// coordinates, as complex numbers): `out[q] = src(p)` and `inside[q]` where `p` lies in the
+/// image, `out[q] = 0` and `inside[q] = false` elsewhere.
+///
+/// Per row, the pixels whose source lies inside form one interval, found first; the loop over
+/// it has no test per pixel and steps through fixed-point positions (issue 16: a bilinear
+/// sample with its own bounds test and float-to-integer conversions per pixel was ~12 % of a
+/// registration).
+pub(crate) fn warp_bilinear(
+    src: &[f32],
+    w: usize,
+    h: usize,
+    b: Complex64,
+    c: Complex64,
+    out: &mut [f32],
+    inside: &mut [bool],
+) {
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    for (y, (orow, irow)) in out
+        .chunks_exact_mut(w)
+        .zip(inside.chunks_exact_mut(w))
+        .enumerate()
+    {
+        let p0 = b * Complex64::new(-cx, y as f64 - cy) + c;
+        let (px0, py0) = (p0.re + cx, p0.im + cy);
+        let (xa, xb) = span(px0, b.re, (w - 1) as f64, w);
+        let (ya, yb) = span(py0, b.im, (h - 1) as f64, w);
+        let (x0, x1) = (xa.max(ya), xb.min(yb).max(xa.max(ya)));
+        orow[..x0].fill(0.0);
+        orow[x1..].fill(0.0);
+        irow[..x0].fill(false);
+        irow[x1..].fill(false);
+        irow[x0..x1].fill(true);
+        if x1 == x0 {
+            continue;
+        }
+        // Fixed point, 32 fractional bits, advanced by an integer step: no float-to-integer
+        // conversion per pixel (drift over a row ≤ 256·2⁻³³ px).
+        let fixed = |v: f64| (v * ONE).round() as i64;
+        let (dx, dy) = (fixed(b.re), fixed(b.im));
+        let (mut px, mut py) = (fixed(px0 + x0 as f64 * b.re), fixed(py0 + x0 as f64 * b.im));
+        let (xlim, ylim) = ((w as i64 - 1) << 32, (h as i64 - 1) << 32);
+        for o in &mut orow[x0..x1] {
+            let (qx, qy) = (px.clamp(0, xlim), py.clamp(0, ylim));
+            px += dx;
+            py += dy;
+            let ix = (qx >> 32).min(w as i64 - 2);
+            let iy = (qy >> 32).min(h as i64 - 2);
+            let tx = (qx - (ix << 32)) as f32 * INV_ONE;
+            let ty = (qy - (iy << 32)) as f32 * INV_ONE;
+            let k = iy as usize * w + ix as usize;
+            let top = src[k] + tx * (src[k + 1] - src[k]);
+            let bot = src[k + w] + tx * (src[k + w + 1] - src[k + w]);
+            *o = top + ty * (bot - top);
+        }
+    }
+}
+
+/// 2³², the unit of [`warp_bilinear`]'s fixed-point positions, and its inverse.
+const ONE: f64 = 4_294_967_296.0;
+const INV_ONE: f32 = 1.0 / 4_294_967_296.0;
+
+/// The columns `x0..x1` of `0..n` where `c0 + x·d` lies in `[0, max]` (empty, `x0 == x1`, for a
+/// non-finite line).
+fn span(c0: f64, d: f64, max: f64, n: usize) -> (usize, usize) {
+    if !(c0.is_finite() && d.is_finite()) {
+        return (0, 0);
+    }
+    if d.abs() < 1e-12 {
+        return if (0.0..=max).contains(&c0) {
+            (0, n)
+        } else {
+            (0, 0)
+        };
+    }
+    let (a, b) = (-c0 / d, (max - c0) / d);
+    let (lo, hi) = (a.min(b), a.max(b));
+    // A guard of 1e-9 px: a column exactly on the border stays inside despite rounding.
+    let x0 = (lo - 1e-9).ceil().clamp(0.0, n as f64) as usize;
+    let x1 = ((hi + 1e-9).floor() + 1.0).clamp(0.0, n as f64) as usize;
+    (x0, x1.max(x0))
 }
 
 /// Keys cubic convolution weights (a = -1/2) for the taps at -1, 0, 1, 2 around `t` in `[0, 1)`.
@@ -30,22 +117,29 @@ pub(crate) fn cubic_weights(t: f32) -> [f32; 4] {
 }
 
 /// Bicubic (Keys) sample at `(x, y)`, or `None` where the 4x4 support leaves the image.
-#[inline]
+///
+/// The four rows are first combined with the vertical weights, column by column (four
+/// independent sums the compiler packs into one vector), then with the horizontal ones.
+#[inline(always)]
 pub(crate) fn bicubic(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
     if !(x >= 1.0 && y >= 1.0 && x < (w - 2) as f64 && y < (h - 2) as f64) {
         return None;
     }
-    let ix = x as usize;
-    let iy = y as usize;
-    let wx = cubic_weights((x - ix as f64) as f32);
-    let wy = cubic_weights((y - iy as f64) as f32);
-    let base = (iy - 1) * w + ix - 1;
-    let mut acc = 0.0f32;
+    // Through i32: x86-64 converts between f64 and i32 in one instruction, and between f64
+    // and usize in several (they were ~14 % of the projective refinement; issue 16).
+    let (ix, iy) = (x as i32, y as i32);
+    let wx = cubic_weights((x - f64::from(ix)) as f32);
+    let wy = cubic_weights((y - f64::from(iy)) as f32);
+    let base = (iy as usize - 1) * w + ix as usize - 1;
+    let support = &img[base..base + 3 * w + 4];
+    let mut col = [0.0f32; 4];
     for (j, &wyj) in wy.iter().enumerate() {
-        let r = &img[base + j * w..base + j * w + 4];
-        acc += wyj * (wx[0] * r[0] + wx[1] * r[1] + wx[2] * r[2] + wx[3] * r[3]);
+        let row = &support[j * w..j * w + 4];
+        for (c, &v) in col.iter_mut().zip(row) {
+            *c += wyj * v;
+        }
     }
-    Some(acc)
+    Some(wx[0] * col[0] + wx[1] * col[1] + wx[2] * col[2] + wx[3] * col[3])
 }
 
 #[cfg(test)]
@@ -64,6 +158,23 @@ mod tests {
             assert!((bicubic(&img, w, h, x, y).unwrap_or(f32::NAN) - exact).abs() < 1e-4);
         }
         assert!(bilinear(&img, w, h, -0.1, 1.0).is_none());
+        // The warp agrees with the per-pixel sampler, inside and out.
+        let (b, c) = (Complex64::from_polar(0.93, 0.4), Complex64::new(0.7, -1.3));
+        let (mut out, mut inside) = (vec![9.0f32; w * h], vec![false; w * h]);
+        warp_bilinear(&img, w, h, b, c, &mut out, &mut inside);
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        for y in 0..h {
+            for x in 0..w {
+                let p = b * Complex64::new(x as f64 - cx, y as f64 - cy) + c;
+                let want = bilinear(&img, w, h, p.re + cx, p.im + cy);
+                let i = y * w + x;
+                assert_eq!(inside[i], want.is_some(), "inside at {x},{y}");
+                assert!(
+                    (out[i] - want.unwrap_or(0.0)).abs() < 1e-3,
+                    "value at {x},{y}"
+                );
+            }
+        }
         assert!(bicubic(&img, w, h, 0.5, 1.0).is_none());
         assert!(bicubic(&img, w, h, 2.0, f64::NAN).is_none());
     }

@@ -161,6 +161,11 @@ fn bad_inputs_give_typed_errors() {
             min: 32
         })
     ));
+    // Above MAX_SIZE, before anything is allocated.
+    assert!(matches!(
+        Registrar::new(Config::new(64, vservo_vision::MAX_SIZE + 1)),
+        Err(VisionError::BadConfig { what: "height", .. })
+    ));
     let mut cfg = Config::new(64, 64);
     cfg.l_max = 64.0; // radius 64 bins: beyond the spectrum.
     assert!(matches!(

@@ -88,7 +88,8 @@ impl LogPolarMap {
     pub(super) fn resample(&self, spec: &[Complex32], logmag: &mut [f32], out: &mut [f32]) {
         for &k in &self.bins {
             let k = k as usize;
-            logmag[k] = (spec[k].norm() + 1.0).ln();
+            // |z| as √(re² + im²): `norm()` calls libm's hypot, several times slower.
+            logmag[k] = (spec[k].norm_sqr().sqrt() + 1.0).ln();
         }
         let mut sum = 0.0f64;
         for (o, t) in out.iter_mut().zip(&self.taps) {

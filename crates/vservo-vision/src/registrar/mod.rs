@@ -22,13 +22,16 @@ use crate::fft2::RealFft2;
 use crate::filter::HighPass;
 use crate::poc::{Peak, Second, cross_power, find_peak, find_peaks, gaussian_weights};
 use crate::refine::{self, KeyLevel, Scratch, Warp};
-use crate::warp::bilinear;
+use crate::warp::warp_bilinear;
 use crate::{ImageView, VisionError};
 use log_polar::LogPolarMap;
 use window::{hann, hann_at_len, tukey, window_into};
 
 /// Smallest accepted image side, in pixels.
 pub const MIN_SIZE: usize = 32;
+/// Largest accepted image side, in pixels (the refinement stores pixel coordinates as 16 bits
+/// and indices as 32).
+pub const MAX_SIZE: usize = 16384;
 
 /// The [`Registration::confidence`] below which a registration is not to be trusted: the
 /// daemon's lost-tracking rule and the extraction's relay rule use it. Chosen on both banks:
@@ -137,8 +140,10 @@ pub struct Registrar {
     /// The mask of this frame: the caller's and the static pattern's.
     frame_usable: Vec<bool>,
     static_tmp: Vec<f32>,
-    /// The mask's taper sampled at the rotated-and-scaled current pixels (Step 4).
+    /// The mask's taper sampled at the rotated-and-scaled current pixels (Step 4), and where
+    /// those lie in the image (scratch: the same as `mask`).
     warped_keep: Vec<f32>,
+    keep_inside: Vec<bool>,
     weight: Vec<f32>,
     lp_weight: Vec<f32>,
     /// `e^{-i2π(kx/w + ky/h)}`: the spectrum of a 180°-rotated image (Step 4).
@@ -193,7 +198,8 @@ impl Registrar {
     /// Plans a registrar for `cfg.width x cfg.height` images.
     ///
     /// # Errors
-    /// [`VisionError::TooSmall`] below 32x32, [`VisionError::BadConfig`] for a band cut outside
+    /// [`VisionError::TooSmall`] below 32x32, [`VisionError::BadConfig`] for a side above
+    /// [`MAX_SIZE`], a band cut outside
     /// the spectrum, fewer than 8 log-polar rows or columns, or a non-positive weighting width.
     pub fn new(cfg: Config) -> Result<Self, VisionError> {
         let (w, h) = (cfg.width, cfg.height);
@@ -204,10 +210,16 @@ impl Registrar {
                 min: MIN_SIZE,
             });
         }
+        let bad = |what, value| Err(VisionError::BadConfig { what, value });
+        if w > MAX_SIZE {
+            return bad("width", w as f64);
+        }
+        if h > MAX_SIZE {
+            return bad("height", h as f64);
+        }
         let n = w.min(h) as f64;
         let r_min = n.powf(cfg.l_min / n);
         let r_max = n.powf(cfg.l_max / n);
-        let bad = |what, value| Err(VisionError::BadConfig { what, value });
         if !(cfg.l_min.is_finite() && cfg.l_min >= 0.0) {
             return bad("l_min", cfg.l_min);
         }
@@ -310,6 +322,7 @@ impl Registrar {
             frame_usable: vec![true; w * h],
             static_tmp: vec![0.0; w * h],
             warped_keep: vec![1.0; w * h],
+            keep_inside: vec![false; w * h],
             phase_rot180: phase,
             lp_map,
             key_set: false,
@@ -639,28 +652,26 @@ impl Registrar {
     /// marking the pixels whose source lies inside the image.
     fn warp_current(&mut self, warp: Warp) {
         let (w, h) = (self.w, self.h);
-        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-        for y in 0..h {
-            let p0 = warp.b * Complex64::new(-cx, y as f64 - cy) + warp.c;
-            let (mut px, mut py) = (p0.re + cx, p0.im + cy);
-            for x in 0..w {
-                let i = y * w + x;
-                match bilinear(&self.cur, w, h, px, py) {
-                    Some(v) => {
-                        self.real[i] = v;
-                        self.mask[i] = true;
-                        if self.has_mask {
-                            self.warped_keep[i] = bilinear(&self.keep, w, h, px, py).unwrap_or(0.0);
-                        }
-                    }
-                    None => {
-                        self.real[i] = 0.0;
-                        self.mask[i] = false;
-                    }
-                }
-                px += warp.b.re;
-                py += warp.b.im;
-            }
+        warp_bilinear(
+            &self.cur,
+            w,
+            h,
+            warp.b,
+            warp.c,
+            &mut self.real,
+            &mut self.mask,
+        );
+        if self.has_mask {
+            // The taper of the caller's mask, carried by the same warp (its `inside` is `mask`).
+            warp_bilinear(
+                &self.keep,
+                w,
+                h,
+                warp.b,
+                warp.c,
+                &mut self.warped_keep,
+                &mut self.keep_inside,
+            );
         }
     }
 }
