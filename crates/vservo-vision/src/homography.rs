@@ -98,14 +98,15 @@ pub(crate) fn refine_homography(
     p: Params,
     scratch: &mut Scratch,
 ) -> RefinedH {
-    let stride = p.stride.max(1);
     let (w, h) = (level.w, level.h);
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     let radius = (cx * cx + cy * cy).sqrt();
     let l = radius as f32;
+    let inv_l = 1.0 / l;
     let mut hm = start;
     let (mut gain, mut offset) = (gain0, offset0);
     let mut iterations = 0;
+    let stride = p.stride.max(1);
     for _ in 0..p.max_iter {
         // Sample the current image at H·q.
         scratch.samples.clear();
@@ -179,7 +180,7 @@ pub(crate) fn refine_homography(
             let (gx, gy) = (sd[2], sd[3]);
             let u = f32::from(x) - cx as f32;
             let v = f32::from(y) - cy as f32;
-            let (un, vn) = (u / l, v / l);
+            let (un, vn) = (u * inv_l, v * inv_l);
             // ∂W/∂d at identity for ΔH = [[1+d0, d1, d2], [d3, 1+d4, d5], [d6/L, d7/L, 1]].
             let proj = -(gx * u + gy * v);
             let j = [gx * u, gx * v, gx, gy * u, gy * v, gy, proj * un, proj * vn];

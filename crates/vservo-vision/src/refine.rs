@@ -332,8 +332,8 @@ pub(crate) fn weight(robust: Robust, e: f32, sigma: f32) -> f32 {
             if a <= k { 1.0 } else { k / a }
         }
         Robust::Tukey => {
-            let c = 4.685 * sigma;
-            let t = e / c;
+            // A product with the (loop-invariant, hoisted) reciprocal: no division per sample.
+            let t = e * (1.0 / (4.685 * sigma));
             if t.abs() >= 1.0 {
                 0.0
             } else {
