@@ -117,6 +117,15 @@ pub struct Registrar {
     h: usize,
     fft: RealFft2,
     lp_fft: RealFft2,
+    /// The translation POC's first pass at half resolution ([`Registrar::translate`]): its
+    /// transform, Hann window, spectral weight, the key's windowed spectrum and scratch.
+    half_fft: RealFft2,
+    half_hann: Vec<f32>,
+    half_weight: Vec<f32>,
+    key_spec_half: Vec<Complex32>,
+    half_real: Vec<f32>,
+    half_spec: Vec<Complex32>,
+    half_spec2: Vec<Complex32>,
     /// Separable Hann window, `w * h`, symmetric about the pixel centre (N−1)/2 so that a
     /// 180° rotation about the centre commutes with windowing.
     hann: Vec<f32>,
@@ -259,13 +268,20 @@ impl Registrar {
         let spec_len = fft.spec_len();
         let lp_spec_len = lp_fft.spec_len();
 
-        let (hx, hy) = (hann(w), hann(h));
-        let mut win = vec![0.0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                win[y * w + x] = (hx[x] * hy[y]) as f32;
+        let separable_hann = |w: usize, h: usize| {
+            let (hx, hy) = (hann(w), hann(h));
+            let mut win = vec![0.0f32; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    win[y * w + x] = (hx[x] * hy[y]) as f32;
+                }
             }
-        }
+            win
+        };
+        let win = separable_hann(w, h);
+        let (w2, h2) = (w / 2, h / 2);
+        let half_fft = RealFft2::new(w2, h2);
+        let half_spec_len = half_fft.spec_len();
         let mut zoom_hann = vec![0.0f32; w * h];
         let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
         let (zw, zh) = (w as f64 / ZOOM_IN_SPACING, h as f64 / ZOOM_IN_SPACING);
@@ -303,6 +319,13 @@ impl Registrar {
         Ok(Self {
             weight: gaussian_weights(w, h, cfg.translation_sigma_px),
             lp_weight: gaussian_weights(lc, lr, cfg.log_polar_sigma_px),
+            half_weight: gaussian_weights(w2, h2, cfg.translation_sigma_px),
+            half_hann: separable_hann(w2, h2),
+            half_fft,
+            key_spec_half: vec![Complex32::new(0.0, 0.0); half_spec_len],
+            half_real: vec![0.0; w2 * h2],
+            half_spec: vec![Complex32::new(0.0, 0.0); half_spec_len],
+            half_spec2: vec![Complex32::new(0.0, 0.0); half_spec_len],
             cfg,
             w,
             h,
@@ -392,6 +415,9 @@ impl Registrar {
         self.high_pass
             .apply(&full.key, usable, &mut full.rkey, sigma);
         refine::half(&full.key, self.w, self.h, &mut coarse.key);
+        window_into(&coarse.key, None, &self.half_hann, &mut self.half_real);
+        self.half_fft
+            .forward(&mut self.half_real, &mut self.key_spec_half);
         // The coarse level compares intensities (see `refine_from`).
         coarse.rkey.copy_from_slice(&coarse.key);
         full.compute_gradients();

@@ -2,13 +2,19 @@
 
 use super::window::{hann_at, window_into};
 use super::{Registrar, Translation};
-use crate::poc::Second;
+use crate::poc::{Peak, Second, cross_power, find_peak};
+use crate::refine;
 use crate::{ImageView, VisionError};
+
+/// Largest disagreement (px) of [`Registrar::translate`]'s two passes for which the second is
+/// kept.
+const FIRST_PASS_TOLERANCE_PX: f64 = 1.5;
 
 impl Registrar {
     /// Translation-only POC (Eq. (4)) of the current image against the key, assuming no rotation
-    /// and no scale change: a first POC, then a second with g's window moved by the first
-    /// estimate (removes the window's pull toward zero shift). Allocates nothing.
+    /// and no scale change: a first POC at half resolution, then one at full resolution with
+    /// g's window moved by the first estimate (removes the window's pull toward zero shift).
+    /// The first pass ignores a mask ([`Registrar::set_mask`]). Allocates nothing.
     ///
     /// # Errors
     /// As [`Registrar::register`].
@@ -17,9 +23,29 @@ impl Registrar {
             return Err(VisionError::NoKey);
         }
         self.load(current)?;
-        window_into(&self.cur, None, &self.hann, &mut self.real);
-        self.fft.forward(&mut self.real, &mut self.spec);
-        let first = self.translation_peak(Second::Conj, false);
+        // First pass at half resolution: only the window's position depends on it, and a
+        // quarter of the pixels cost a fifth of the transforms (issue 16).
+        let (w2, h2) = (self.w / 2, self.h / 2);
+        refine::half(&self.cur, self.w, self.h, &mut self.cur_half);
+        window_into(&self.cur_half, None, &self.half_hann, &mut self.half_real);
+        self.half_fft
+            .forward(&mut self.half_real, &mut self.half_spec);
+        cross_power(
+            &self.key_spec_half,
+            &self.half_spec,
+            Second::Conj,
+            &self.half_weight,
+            &mut self.half_spec2,
+        );
+        self.half_fft
+            .inverse(&mut self.half_spec2, &mut self.half_real);
+        let p = find_peak(&self.half_real, w2, h2);
+        // Half pixel X averages pixels 2X and 2X + 1: a shift of d px is d/2 half pixels.
+        let first = Peak {
+            dx: 2.0 * p.dx,
+            dy: 2.0 * p.dy,
+            ..p
+        };
         // A window fixed in both frames correlates with itself at zero shift and pulls the
         // peak toward 0 (0.1-0.2 px at 128 px). Second pass: window g with the key's window
         // moved along with the content, w(p + ξ), so both windowed images hold the same
@@ -39,9 +65,9 @@ impl Registrar {
         window_into(&self.cur, None, &self.moved_window, &mut self.real);
         self.fft.forward(&mut self.real, &mut self.spec);
         let second = self.translation_peak(Second::Conj, false);
-        // The second pass only corrects a sub-pixel bias; anything larger means it locked on
-        // something else.
-        let p = if (second.dx - first.dx).hypot(second.dy - first.dy) < 1.0 {
+        // The second pass corrects the first's half-pixel resolution and the window's sub-pixel
+        // bias; anything larger means it locked on something else.
+        let p = if (second.dx - first.dx).hypot(second.dy - first.dy) < FIRST_PASS_TOLERANCE_PX {
             second
         } else {
             first
