@@ -30,8 +30,13 @@ use common::{pose, reference, renderer, view};
 
 const SIZE: usize = 256;
 
-/// Prints the samples' median, p99 and max; returns the median.
+/// Prints the samples' median, p99 and max; returns the median (NaN without samples: a bench
+/// that a filter left out).
 fn report(name: &str, mut us: Vec<f64>) -> f64 {
+    if us.is_empty() {
+        println!("{name}: not run");
+        return f64::NAN;
+    }
     us.sort_by(f64::total_cmp);
     let q = |p: f64| us[((p * us.len() as f64).ceil() as usize).clamp(1, us.len()) - 1];
     println!(
