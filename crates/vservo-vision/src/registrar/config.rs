@@ -37,7 +37,11 @@ pub struct Config {
     /// (default 8; steps stop early once they move no pixel by [`Config::refine_tolerance_px`]:
     /// a clean pair takes 2, a tilted one up to 8).
     pub refine_iterations: usize,
-    /// Refinement stops when a step moves no pixel by more than this (px, default 0.002).
+    /// Refinement stops when a step moves no pixel by more than this (px, default 0.01: a
+    /// hundredth of a pixel, below the estimates' own scatter). Measured (issue 16): 0.002
+    /// took 15.2 steps per realism-bank pair and 10.9 per clean pair, 0.01 takes 12.9 and 7.2,
+    /// with the same accuracy on both banks (clean similarity |e_xy| 0.0070 / 0.0296 px against
+    /// 0.0070 / 0.0308).
     pub refine_tolerance_px: f64,
     /// The refinement uses every `refine_stride`-th key pixel in each direction (default 3:
     /// a ninth of the pixels, at both levels). Measured: stride 2 costs about 45 % more per
@@ -149,7 +153,7 @@ impl Config {
             translation_sigma_px: 1.0,
             log_polar_sigma_px: 1.0,
             refine_iterations: 8,
-            refine_tolerance_px: 0.002,
+            refine_tolerance_px: 0.01,
             refine_stride: 3,
             refine_coarse_iterations: 10,
             robustness: Robustness::Tukey,
