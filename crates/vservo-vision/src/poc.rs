@@ -79,6 +79,8 @@ fn normalised_products<const ROTATED: bool>(
     weight: &[f32],
     out: &mut [Complex32],
 ) {
+    debug_assert!(a.len() == out.len() && b.len() == out.len() && weight.len() == out.len());
+    debug_assert!(!ROTATED || phase.len() == out.len());
     let product = |x: Complex32, y: Complex32, ph: Complex32| {
         if ROTATED { x * y * ph } else { x * y.conj() }
     };

@@ -532,12 +532,12 @@ pub(crate) fn flush<const N: usize>(
 ) {
     for r in 0..N {
         rhs[r] += f64::from(row_b[r]);
-        row_b[r] = 0.0;
         for c in r..N {
             hess[r][c] += f64::from(row_h[r][c]);
-            row_h[r][c] = 0.0;
         }
     }
+    *row_h = [[0.0; N]; N];
+    *row_b = [0.0; N];
 }
 
 /// Solves the symmetric `M x M` leading block (`M ≤ N`) of the system given by the upper

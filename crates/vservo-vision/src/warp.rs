@@ -57,15 +57,17 @@ pub(crate) fn warp_bilinear(
             continue;
         }
         // Fixed point, 32 fractional bits, advanced by an integer step: no float-to-integer
-        // conversion per pixel (drift over a row ≤ 256·2⁻³³ px).
+        // conversion per pixel (drift over a row ≤ w·2⁻³³ px).
         let fixed = |v: f64| (v * ONE).round() as i64;
         let (dx, dy) = (fixed(b.re), fixed(b.im));
         let (mut px, mut py) = (fixed(px0 + x0 as f64 * b.re), fixed(py0 + x0 as f64 * b.im));
         let (xlim, ylim) = ((w as i64 - 1) << 32, (h as i64 - 1) << 32);
         for o in &mut orow[x0..x1] {
             let (qx, qy) = (px.clamp(0, xlim), py.clamp(0, ylim));
-            px += dx;
-            py += dy;
+            // Wrapping: a warp of a scale beyond 2³¹ (never a registration's) gives garbage
+            // positions, clamped into the image, instead of an overflow.
+            px = px.wrapping_add(dx);
+            py = py.wrapping_add(dy);
             let ix = (qx >> 32).min(w as i64 - 2);
             let iy = (qy >> 32).min(h as i64 - 2);
             let tx = (qx - (ix << 32)) as f32 * INV_ONE;

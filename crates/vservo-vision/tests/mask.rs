@@ -102,3 +102,36 @@ fn a_bad_mask_is_refused() {
         Err(VisionError::MaskTooLarge { .. })
     ));
 }
+
+/// The translation-only POC with a mask: both its passes (the first at half resolution) window
+/// the key with the mask's taper, so a gripper fixed in the view does not pull the shift to 0.
+#[test]
+fn a_masked_gripper_does_not_pull_the_translation_poc() {
+    let tex = Texture::new(21);
+    let xi = (9.5, -6.25);
+    let key = with_gripper(render(&tex, N, N, (0.0, 0.0), 1.0, 0.0, 1.0, 1));
+    let cur = with_gripper(render(&tex, N, N, xi, 1.0, 0.0, 1.0, 2));
+    let mut reg = Registrar::new(Config::new(N, N)).expect("plan");
+    reg.set_key(&ImageView::new(N, N, &key).expect("view"))
+        .expect("key");
+    let cur_view = ImageView::new(N, N, &cur).expect("view");
+    let unmasked = reg.translate(&cur_view).expect("poc");
+    let mask = mask_image();
+    reg.set_mask(Some(&ImageView::new(N, N, &mask).expect("view")))
+        .expect("mask");
+    let masked = reg.translate(&cur_view).expect("poc");
+    let e = |t: &vservo_vision::Translation| (t.xi_x - xi.0).hypot(t.xi_y - xi.1);
+    println!(
+        "translate: unmasked e_xy {:.3} px (peak {:.3}), masked {:.3} px (peak {:.3})",
+        e(&unmasked),
+        unmasked.peak,
+        e(&masked),
+        masked.peak
+    );
+    // Unmasked, the gripper pulls the shift toward 0 (11 px off); masked, 0.16 px.
+    assert!(
+        e(&unmasked) > 2.0,
+        "the gripper no longer pulls the POC: {unmasked:?}"
+    );
+    assert!(e(&masked) < 0.3, "{masked:?}");
+}

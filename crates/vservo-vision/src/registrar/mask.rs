@@ -24,6 +24,7 @@ impl Registrar {
         let Some(m) = mask else {
             self.has_mask = false;
             self.masked_hann.copy_from_slice(&self.hann);
+            self.half_masked_hann.copy_from_slice(&self.half_hann);
             self.masked_taper.copy_from_slice(&self.taper);
             self.keep.fill(1.0);
             self.cur_usable.fill(true);
@@ -79,6 +80,16 @@ impl Registrar {
             };
         }
         for ((o, &a), &k) in self.masked_hann.iter_mut().zip(&self.hann).zip(&self.keep) {
+            *o = a * k;
+        }
+        // The same at half resolution, for the translation POC's first pass.
+        refine::half(&self.keep, w, h, &mut self.keep_tmp);
+        for ((o, &a), &k) in self
+            .half_masked_hann
+            .iter_mut()
+            .zip(&self.half_hann)
+            .zip(&self.keep_tmp)
+        {
             *o = a * k;
         }
         for ((o, &a), &k) in self

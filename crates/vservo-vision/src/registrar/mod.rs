@@ -118,9 +118,11 @@ pub struct Registrar {
     fft: RealFft2,
     lp_fft: RealFft2,
     /// The translation POC's first pass at half resolution ([`Registrar::translate`]): its
-    /// transform, Hann window, spectral weight, the key's windowed spectrum and scratch.
+    /// transform, Hann window (and times the mask's taper, as `masked_hann`), spectral weight,
+    /// the key's windowed spectrum and scratch.
     half_fft: RealFft2,
     half_hann: Vec<f32>,
+    half_masked_hann: Vec<f32>,
     half_weight: Vec<f32>,
     key_spec_half: Vec<Complex32>,
     half_real: Vec<f32>,
@@ -321,6 +323,7 @@ impl Registrar {
             lp_weight: gaussian_weights(lc, lr, cfg.log_polar_sigma_px),
             half_weight: gaussian_weights(w2, h2, cfg.translation_sigma_px),
             half_hann: separable_hann(w2, h2),
+            half_masked_hann: separable_hann(w2, h2),
             half_fft,
             key_spec_half: vec![Complex32::new(0.0, 0.0); half_spec_len],
             half_real: vec![0.0; w2 * h2],
@@ -415,7 +418,12 @@ impl Registrar {
         self.high_pass
             .apply(&full.key, usable, &mut full.rkey, sigma);
         refine::half(&full.key, self.w, self.h, &mut coarse.key);
-        window_into(&coarse.key, None, &self.half_hann, &mut self.half_real);
+        window_into(
+            &coarse.key,
+            None,
+            &self.half_masked_hann,
+            &mut self.half_real,
+        );
         self.half_fft
             .forward(&mut self.half_real, &mut self.key_spec_half);
         // The coarse level compares intensities (see `refine_from`).

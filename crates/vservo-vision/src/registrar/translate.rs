@@ -14,7 +14,9 @@ impl Registrar {
     /// Translation-only POC (Eq. (4)) of the current image against the key, assuming no rotation
     /// and no scale change: a first POC at half resolution, then one at full resolution with
     /// g's window moved by the first estimate (removes the window's pull toward zero shift).
-    /// The first pass ignores a mask ([`Registrar::set_mask`]). Allocates nothing.
+    /// As at full resolution, a mask ([`Registrar::set_mask`]) windows the key's side of both
+    /// passes. When the passes disagree by more than 1.5 px the first is kept, and `peak` is
+    /// then its half-resolution height. Allocates nothing.
     ///
     /// # Errors
     /// As [`Registrar::register`].
