@@ -25,7 +25,7 @@ use crate::refine::{self, KeyLevel, Scratch, Warp};
 use crate::warp::warp_bilinear;
 use crate::{ImageView, VisionError};
 use log_polar::LogPolarMap;
-use window::{hann, hann_at_len, tukey, window_into};
+use window::{hann, hann_at_len, separable, tukey, window_into};
 
 /// Smallest accepted image side, in pixels.
 pub const MIN_SIZE: usize = 32;
@@ -270,18 +270,9 @@ impl Registrar {
         let spec_len = fft.spec_len();
         let lp_spec_len = lp_fft.spec_len();
 
-        let separable_hann = |w: usize, h: usize| {
-            let (hx, hy) = (hann(w), hann(h));
-            let mut win = vec![0.0f32; w * h];
-            for y in 0..h {
-                for x in 0..w {
-                    win[y * w + x] = (hx[x] * hy[y]) as f32;
-                }
-            }
-            win
-        };
-        let win = separable_hann(w, h);
+        let win = separable(&hann(w), &hann(h));
         let (w2, h2) = (w / 2, h / 2);
+        let half_hann = separable(&hann(w2), &hann(h2));
         let half_fft = RealFft2::new(w2, h2);
         let half_spec_len = half_fft.spec_len();
         let mut zoom_hann = vec![0.0f32; w * h];
@@ -296,16 +287,10 @@ impl Registrar {
                 zoom_hann[y * w + x] = (hann_at_len(u, zw) * hann_at_len(v, zh)) as f32;
             }
         }
-        let (tx, ty) = (
-            tukey(w, cfg.translation_taper),
-            tukey(h, cfg.translation_taper),
+        let taper = separable(
+            &tukey(w, cfg.translation_taper),
+            &tukey(h, cfg.translation_taper),
         );
-        let mut taper = vec![0.0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                taper[y * w + x] = (tx[x] * ty[y]) as f32;
-            }
-        }
 
         let wc = w / 2 + 1;
         let mut phase = vec![Complex32::new(0.0, 0.0); spec_len];
@@ -322,8 +307,8 @@ impl Registrar {
             weight: gaussian_weights(w, h, cfg.translation_sigma_px),
             lp_weight: gaussian_weights(lc, lr, cfg.log_polar_sigma_px),
             half_weight: gaussian_weights(w2, h2, cfg.translation_sigma_px),
-            half_hann: separable_hann(w2, h2),
-            half_masked_hann: separable_hann(w2, h2),
+            half_masked_hann: half_hann.clone(),
+            half_hann,
             half_fft,
             key_spec_half: vec![Complex32::new(0.0, 0.0); half_spec_len],
             half_real: vec![0.0; w2 * h2],

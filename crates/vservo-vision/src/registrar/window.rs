@@ -24,6 +24,13 @@ pub(super) fn hann(n: usize) -> Vec<f64> {
         .collect()
 }
 
+/// The 2-D window `wx[x]·wy[y]` of two 1-D windows, row-major.
+pub(super) fn separable(wx: &[f64], wy: &[f64]) -> Vec<f32> {
+    wy.iter()
+        .flat_map(|&vy| wx.iter().map(move |&vx| (vx * vy) as f32))
+        .collect()
+}
+
 /// The Hann window of [`hann`] as a continuous function of the pixel position `t`, zero
 /// outside the image.
 pub(super) fn hann_at(t: f64, n: usize) -> f64 {
