@@ -156,8 +156,9 @@ pub(crate) fn find_peak(r: &[f32], w: usize, h: usize) -> Peak {
 }
 
 /// Index of the first largest value of `r` (NaN never wins; 0 when nothing beats −∞). Eight
-/// lanes of running maxima, then the first index holding the maximum: both passes vectorise,
-/// where a scalar arg-max loop does not (issue 16: ~10 % of a registration).
+/// lanes of running maxima, then the first block of eight holding the maximum: both passes
+/// are fixed-width lane loops, which vectorise where a scalar arg-max loop does not (issue 16:
+/// ~10 % of a registration, and a variable-width second pass ~8 % of a translation).
 #[allow(
     clippy::float_cmp,
     reason = "looks for the element that is exactly the maximum found"
@@ -181,17 +182,19 @@ fn argmax(r: &[f32]) -> usize {
     if best == f32::NEG_INFINITY {
         return 0;
     }
-    // Block by block (a whole-block test is one vector compare), then within the block.
-    for (b, c) in r.chunks(L).enumerate() {
-        let mut hit = false;
+    let base = r.len() - tail.len();
+    let found = r.chunks_exact(L).position(|c| {
+        let mut hit = 0u32;
         for &v in c {
-            hit |= v == best;
+            hit |= u32::from(v == best);
         }
-        if hit {
-            return b * L + c.iter().position(|&v| v == best).unwrap_or(0);
-        }
-    }
-    0
+        hit != 0
+    });
+    let (start, block) = match found {
+        Some(b) => (b * L, &r[b * L..(b + 1) * L]),
+        None => (base, tail),
+    };
+    start + block.iter().position(|&v| v == best).unwrap_or(0)
 }
 
 /// The `out.len()` highest local maxima (over the 8 periodic neighbours) of `r`, highest first,
@@ -291,6 +294,34 @@ fn fit3(m: f64, c: f64, p: f64) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn argmax_is_the_first_largest_value() {
+        // Against a plain scalar scan: ties (the first wins), NaN (never wins), a tail shorter
+        // than a block, and nothing above −∞.
+        let naive = |r: &[f32]| {
+            let mut at = 0;
+            for (i, &v) in r.iter().enumerate() {
+                if v > r[at] || r[at].is_nan() && !v.is_nan() {
+                    at = i;
+                }
+            }
+            at
+        };
+        for n in [1usize, 7, 8, 9, 64, 100, 1003] {
+            for seed in 0..20u64 {
+                let r: Vec<f32> = (0..n as u64)
+                    .map(|i| match (i * 2654435761 + seed * 40503) % 97 {
+                        0 => f32::NAN,
+                        v => (v % 13) as f32,
+                    })
+                    .collect();
+                assert_eq!(argmax(&r), naive(&r), "n {n} seed {seed}");
+            }
+        }
+        assert_eq!(argmax(&[f32::NEG_INFINITY; 20]), 0);
+        assert_eq!(argmax(&[f32::NAN; 11]), 0);
+    }
 
     #[test]
     fn find_peaks_lists_local_maxima_highest_first() {

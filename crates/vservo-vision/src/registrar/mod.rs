@@ -596,11 +596,16 @@ impl Registrar {
         for y in 0..self.h {
             let row = img.row(y);
             let out = &mut self.cur[y * self.w..(y + 1) * self.w];
+            // Per row in u32 (vectorises): a row of MAX_SIZE pixels sums to at most
+            // 255² · 16384 < 2³².
+            let (mut rs, mut rs2) = (0u32, 0u32);
             for (o, &v) in out.iter_mut().zip(row) {
                 *o = f32::from(v);
-                s += u64::from(v);
-                s2 += u64::from(v) * u64::from(v);
+                rs += u32::from(v);
+                rs2 += u32::from(v) * u32::from(v);
             }
+            s += u64::from(rs);
+            s2 += u64::from(rs2);
         }
         let n = (self.w * self.h) as f64;
         let mean = s as f64 / n;

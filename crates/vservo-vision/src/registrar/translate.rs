@@ -1,6 +1,6 @@
 //! Translation-only POC (Eq. (4)).
 
-use super::window::{hann_at, window_into};
+use super::window::{shifted_hann_into, window_into, window_separable_into};
 use super::{Registrar, Translation};
 use crate::poc::{Peak, Second, cross_power, find_peak};
 use crate::refine;
@@ -52,19 +52,9 @@ impl Registrar {
         // peak toward 0 (0.1-0.2 px at 128 px). Second pass: window g with the key's window
         // moved along with the content, w(p + ξ), so both windowed images hold the same
         // patch and only the sub-pixel residual remains.
-        let (w, h) = (self.w, self.h);
-        for (x, v) in self.win_x.iter_mut().enumerate() {
-            *v = hann_at(x as f64 + first.dx, w) as f32;
-        }
-        for (y, v) in self.win_y.iter_mut().enumerate() {
-            *v = hann_at(y as f64 + first.dy, h) as f32;
-        }
-        for y in 0..h {
-            for x in 0..w {
-                self.moved_window[y * w + x] = self.win_x[x] * self.win_y[y];
-            }
-        }
-        window_into(&self.cur, None, &self.moved_window, &mut self.real);
+        shifted_hann_into(first.dx, &mut self.win_x);
+        shifted_hann_into(first.dy, &mut self.win_y);
+        window_separable_into(&self.cur, &self.win_x, &self.win_y, &mut self.real);
         self.fft.forward(&mut self.real, &mut self.spec);
         let second = self.translation_peak(Second::Conj, false);
         // The second pass corrects the first's half-pixel resolution and the window's sub-pixel
