@@ -589,11 +589,15 @@ pub(crate) fn solve<const N: usize, const M: usize>(
 /// 2x2 box average of a `w x h` image into `(w/2) x (h/2)`.
 pub(crate) fn half(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
     let (w2, h2) = (w / 2, h / 2);
-    for y in 0..h2 {
-        let r0 = &src[2 * y * w..2 * y * w + w];
-        let r1 = &src[(2 * y + 1) * w..(2 * y + 1) * w + w];
-        for x in 0..w2 {
-            dst[y * w2 + x] = 0.25 * (r0[2 * x] + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]);
+    for (y, out) in dst.chunks_exact_mut(w2).take(h2).enumerate() {
+        // Pixel pairs as two-element arrays: the compiler packs them without per-pixel index
+        // arithmetic (a column-pair gather was ~4 % of a translation).
+        let r0 = src[2 * y * w..2 * y * w + 2 * w2].as_chunks::<2>().0;
+        let r1 = src[(2 * y + 1) * w..(2 * y + 1) * w + 2 * w2]
+            .as_chunks::<2>()
+            .0;
+        for ((o, a), b) in out.iter_mut().zip(r0).zip(r1) {
+            *o = 0.25 * (a[0] + a[1] + b[0] + b[1]);
         }
     }
 }
