@@ -41,9 +41,10 @@ pub(super) fn hann_at_len(t: f64, len: f64) -> f64 {
     }
 }
 
-/// `Σ a·b` over a block of at most a few thousand pixels of 8-bit range, in eight f32 lanes
-/// (a vector register's worth: the loop vectorises, an f64 running sum does not); the caller
-/// adds the blocks in f64.
+/// `Σ a·b` over a block or a row (at most [`crate::MAX_SIZE`] pixels of 8-bit range: each
+/// lane adds at most 2048 terms, rounding below 10⁻⁴ of the sum) in eight f32 lanes, a vector
+/// register's worth: the loop vectorises, an f64 running sum does not. The caller adds the
+/// blocks in f64.
 fn dot(a: &[f32], b: &[f32]) -> f64 {
     const L: usize = 8;
     let mut s = [0.0f32; L];
