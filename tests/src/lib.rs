@@ -34,6 +34,7 @@ mod bins;
 mod config;
 pub mod model;
 pub mod pairs;
+pub mod probe;
 mod procfs;
 pub mod proxy;
 mod sim_process;

@@ -38,6 +38,7 @@ use vservo_daemon::control::{Command, ControlCore, Measurement, Row};
 use vservo_daemon::link::velocity_command;
 use vservo_proto::{Message, RobotState, Twist, VelocityCommand, now_us};
 use vservo_reference::Reference;
+use vservo_testkit::probe::TickProbe;
 use vservo_testkit::wire::Peer;
 use vservo_testkit::{KEY, SimRobot, VservoRun};
 
@@ -381,6 +382,7 @@ fn a_second_controller_is_refused_busy_and_the_running_daemon_is_unaffected() {
     let config = vservo_testkit::fault_config(&dir, &reference, &sim.addr, "", "");
     let mut daemon = VservoRun::start(&dir, &config, &[]);
     daemon.wait_state("Running", Duration::from_secs(15));
+    let probe = TickProbe::start();
     std::thread::sleep(Duration::from_millis(500));
     let from_us = now_us();
     let ticks0 = daemon.status()["tick"].as_u64().unwrap();
@@ -403,6 +405,7 @@ fn a_second_controller_is_refused_busy_and_the_running_daemon_is_unaffected() {
     std::thread::sleep(Duration::from_secs(1));
     let s = daemon.status();
     let to_us = now_us();
+    let probe = probe.finish();
     assert!(s["tick"].as_u64().unwrap() > ticks0 + 500, "{s}");
     assert_eq!(s["state"], "Running", "{s}");
     assert_eq!(s["link"]["connects"], 1, "{s}");
@@ -414,8 +417,14 @@ fn a_second_controller_is_refused_busy_and_the_running_daemon_is_unaffected() {
         .collect();
     let rate = rows.len() as f64 / ((to_us - from_us) as f64 * 1e-6);
     // A control thread held up by the refusals would lose far more; a loaded 2-core machine's
-    // stalls cost tens of ms (the budget: 100 ms in 1.5 s).
-    assert!(rate > 900.0, "{rate:.0} ticks/s while refusing");
+    // stalls cost tens of ms (the budget: 100 ms in 1.5 s, less what the machine took from a
+    // plain 1 kHz loop in the test meanwhile).
+    let floor = probe.rate_floor(from_us, to_us);
+    assert!(
+        rate > floor,
+        "{rate:.0} ticks/s while refusing (floor {floor:.0}; a plain 1 kHz loop here: {:.0})",
+        probe.rate(from_us, to_us)
+    );
     assert!(
         rows.iter().all(|r| r.state == State::Running),
         "left Running meanwhile"
@@ -457,10 +466,12 @@ fn overload_a_vision_step_slower_than_the_camera_skips_and_counts_frames_at_full
     );
     let mut daemon = VservoRun::start(&dir, &config, &[]);
     daemon.wait_state("Running", Duration::from_secs(15));
+    let probe = TickProbe::start();
     let (from_us, t0) = (now_us(), Instant::now());
     std::thread::sleep(Duration::from_secs(6));
     let status = daemon.status();
     let to_us = now_us();
+    let probe = probe.finish();
     let elapsed = t0.elapsed().as_secs_f64();
     assert_eq!(status["state"], "Running", "{status}");
     let live_skipped = status["frames_skipped"].as_u64().unwrap();
@@ -502,9 +513,12 @@ fn overload_a_vision_step_slower_than_the_camera_skips_and_counts_frames_at_full
         rows.iter().all(|r| r.state == State::Running),
         "left Running under overload"
     );
+    let floor = probe.rate_floor(from_us, to_us);
     assert!(
-        (900.0..=1050.0).contains(&rate),
-        "{rate:.0} telemetry rows (control ticks) per second"
+        (floor..=1050.0).contains(&rate),
+        "{rate:.0} telemetry rows (control ticks) per second (floor {floor:.0}; a plain 1 kHz \
+         loop here: {:.0})",
+        probe.rate(from_us, to_us)
     );
     let uses = first_uses(&rows);
     let mut interval: Vec<u64> = uses
@@ -717,9 +731,19 @@ fn soak_real_binaries_memory_and_latency_do_not_grow() {
     let dir = vservo_testkit::temp_dir("faults-soak");
     let reference = vservo_testkit::hold_reference(&dir);
     let sim = SimRobot::start(&KEY, &dir.join("pose.csv"));
-    let config = vservo_testkit::fault_config(&dir, &reference, &sim.addr, "", "");
+    // The staleness limit at 1 s (8 camera periods), as in the overload row: CI's VM has
+    // stalled this pair for 0.8 s, a correct stop that is not what the soak measures (growth);
+    // the age rule has its own row in crates/vservo/tests/safety.rs.
+    let config = vservo_testkit::fault_config(
+        &dir,
+        &reference,
+        &sim.addr,
+        "",
+        "max-measurement-age-s = 1.0",
+    );
     let mut daemon = VservoRun::start(&dir, &config, &[]);
     daemon.wait_state("Running", Duration::from_secs(15));
+    let probe = TickProbe::start();
     // Warm-up: threads, buffers and the first registrations.
     std::thread::sleep(Duration::from_secs(2));
     let (from_us, t0) = (now_us(), Instant::now());
@@ -733,6 +757,7 @@ fn soak_real_binaries_memory_and_latency_do_not_grow() {
         std::thread::sleep(Duration::from_millis(500));
     }
     let to_us = now_us();
+    let probe = probe.finish();
     let status = daemon.status();
     assert_eq!(status["state"], "Running", "{status}");
     daemon.signal("TERM");
@@ -821,9 +846,19 @@ fn soak_real_binaries_memory_and_latency_do_not_grow() {
     for (who, (a, b)) in [("vservo", daemon_rss), ("sim-robot", sim_rss)] {
         assert!(b <= a + 2048, "{who}: RSS grew from {a} to {b} KiB");
     }
+    // The rate may fall only as far as the machine's own (a plain 1 kHz loop in the test over
+    // the same third): a starved VM is not a slow-down of the daemon.
+    let last_third = (from_us + 2 * third_us, to_us);
+    let (probe_first, probe_last) = (
+        probe.rate(from_us, from_us + third_us),
+        probe.rate(last_third.0, last_third.1),
+    );
+    let floor = probe.rate_floor(last_third.0, last_third.1);
     assert!(
-        last.rows_per_s >= 0.95 * first.rows_per_s && last.rows_per_s > 900.0,
-        "control rate fell: {:.0} -> {:.0} ticks/s",
+        (last.rows_per_s >= 0.95 * first.rows_per_s || last.rows_per_s >= 0.95 * probe_last)
+            && last.rows_per_s > floor,
+        "control rate fell: {:.0} -> {:.0} ticks/s (floor {floor:.0}; a plain 1 kHz loop \
+         here: {probe_first:.0} -> {probe_last:.0})",
         first.rows_per_s,
         last.rows_per_s
     );
