@@ -52,6 +52,24 @@ pub fn hold_reference(dir: &Path) -> PathBuf {
 pub const LOADED_MACHINE_SAFETY: &str =
     "[safety]\nmax-robot-state-age-s = 0.5\nmax-unapplied-commands = 500\n";
 
+/// The `[control]` staleness limit of [`fault_config`] and [`write_config`] when their
+/// `control` lines do not set one: 1 s (8 camera periods, the most allowed) instead of the
+/// shipped 0.5 s. CI's 2-core VM has stalled a daemon-and-simulator pair for 0.5-0.8 s (the
+/// demo, the soak, the clock-offset row), a correct stop that is not what those tests measure;
+/// the age rule's own row (`crates/vservo/tests/safety.rs`) sets its limit.
+pub const LOADED_MACHINE_MAX_AGE: &str = "max-measurement-age-s = 1.0";
+
+/// `control` (lines of a `[control]` section) with [`LOADED_MACHINE_MAX_AGE`] added unless it
+/// sets the limit itself.
+#[must_use]
+pub fn loaded_machine_control(control: &str) -> String {
+    if control.contains("max-measurement-age-s") {
+        control.to_owned()
+    } else {
+        format!("{control}\n{LOADED_MACHINE_MAX_AGE}")
+    }
+}
+
 /// A `vservo run` configuration in `dir/vservo.toml` for the fault and soak tests: the
 /// `reference` file without frames, the sim camera, preview mode at 1 kHz, `Z0` given,
 /// `start = "immediate"`, `at-end = "hold"`, a fast reconnect, normal scheduling, telemetry in
@@ -72,7 +90,7 @@ pub fn fault_config(
              size-px = {SIZE}\n\
              [vision]\n{vision}\n\
              [control]\nmode = \"preview\"\nperiod-s = 0.001\nstart = \"immediate\"\n\
-             at-end = \"hold\"\n{control}\n\
+             at-end = \"hold\"\n{}\n\
              [depth]\nmethod = \"given\"\nz0-m = 0.25\n\
              [link]\nrobot = \"{robot}\"\nreconnect-min-ms = 50\nreconnect-max-ms = 200\n\
              key-file = \"{}\"\n\
@@ -81,6 +99,7 @@ pub fn fault_config(
              [telemetry]\npath = \"{}\"\n\
              [service]\nctl-socket = \"{}\"\n",
             reference.display(),
+            loaded_machine_control(control),
             crate::wire::test_key_file(dir).display(),
             dir.join("telemetry.csv").display(),
             dir.join("ctl.sock").display()
@@ -104,7 +123,7 @@ pub fn write_config(
         &format!(
             "[reference]\nfile = \"{}\"\nframes = \"{}\"\n\
              [camera]\nsource = \"sim\"\nfocal-length-px = {F_PX}\nsize-px = {SIZE}\n\
-             [control]\nmode = \"preview\"\n{control}\n\
+             [control]\nmode = \"preview\"\n{}\n\
              [depth]\nmethod = \"given\"\nz0-m = {}\n\
              [link]\nrobot = \"{robot}\"\nreconnect-min-ms = 50\nreconnect-max-ms = 200\n\
              key-file = \"{}\"\n{link}\n\
@@ -113,6 +132,7 @@ pub fn write_config(
              [service]\nctl-socket = \"{}\"\n",
             taught.reference_file.display(),
             taught.frames.display(),
+            loaded_machine_control(control),
             KEY.z(),
             crate::wire::test_key_file(dir).display(),
             dir.join("telemetry.csv").display(),

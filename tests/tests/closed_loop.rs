@@ -59,7 +59,7 @@ fn run(dir: &Path, teaching: &Teaching, name: &str, control: &str) -> RunAnalysi
              [camera]\nsource = \"sim\"\nperiod-s = 0.125\nfocal-length-px = {F_PX}\n\
              size-px = {SIZE}\n\
              [control]\nlambda = 1.5\nperiod-s = 0.001\nstart = \"immediate\"\n\
-             at-end = \"stop\"\nend-hold-s = 0.5\n{control}\n\
+             at-end = \"stop\"\nend-hold-s = 0.5\n{}\n\
              [depth]\nmethod = \"kalman\"\nz0-m = 0.4\n\
              [link]\nrobot = \"{}\"\nkey-file = \"{}\"\n\
              [realtime]\ncontrol-priority = 0\nvision-priority = 0\n\
@@ -67,6 +67,7 @@ fn run(dir: &Path, teaching: &Teaching, name: &str, control: &str) -> RunAnalysi
              [telemetry]\npath = \"{}\"\n",
             teaching.reference_file.display(),
             teaching.frames.display(),
+            vservo_testkit::loaded_machine_control(control),
             sim.addr,
             vservo_testkit::wire::test_key_file(dir).display(),
             telemetry.display(),

@@ -731,16 +731,9 @@ fn soak_real_binaries_memory_and_latency_do_not_grow() {
     let dir = vservo_testkit::temp_dir("faults-soak");
     let reference = vservo_testkit::hold_reference(&dir);
     let sim = SimRobot::start(&KEY, &dir.join("pose.csv"));
-    // The staleness limit at 1 s (8 camera periods), as in the overload row: CI's VM has
-    // stalled this pair for 0.8 s, a correct stop that is not what the soak measures (growth);
-    // the age rule has its own row in crates/vservo/tests/safety.rs.
-    let config = vservo_testkit::fault_config(
-        &dir,
-        &reference,
-        &sim.addr,
-        "",
-        "max-measurement-age-s = 1.0",
-    );
+    // The staleness limit is the test configs' 1 s (LOADED_MACHINE_MAX_AGE): CI's VM has
+    // stalled this pair for 0.8 s, a correct stop that is not what the soak measures (growth).
+    let config = vservo_testkit::fault_config(&dir, &reference, &sim.addr, "", "");
     let mut daemon = VservoRun::start(&dir, &config, &[]);
     daemon.wait_state("Running", Duration::from_secs(15));
     let probe = TickProbe::start();

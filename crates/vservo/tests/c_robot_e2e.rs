@@ -82,7 +82,7 @@ fn vservo_run_drives_the_c_robot_server_through_start_reference_and_stop() {
              [camera]\nsource = \"replay\"\nreplay = \"{}\"\nperiod-s = 0.125\n\
              focal-length-px = {F_PX}\nsize-px = {SIZE}\n\
              [control]\nmode = \"preview\"\nstart = \"immediate\"\nat-end = \"stop\"\n\
-             end-hold-s = 0.3\n\
+             end-hold-s = 0.3\n{max_age}\n\
              [depth]\nmethod = \"given\"\nz0-m = {}\n\
              [link]\nrobot = \"{addr}\"\nkey-file = \"{}\"\n\
              [realtime]\ncontrol-priority = 0\nvision-priority = 0\n\
@@ -94,7 +94,8 @@ fn vservo_run_drives_the_c_robot_server_through_start_reference_and_stop() {
             KEY.z(),
             key.display(),
             dir.join("ctl.sock").display(),
-            safety = vservo_testkit::LOADED_MACHINE_SAFETY
+            safety = vservo_testkit::LOADED_MACHINE_SAFETY,
+            max_age = vservo_testkit::LOADED_MACHINE_MAX_AGE
         ),
     )
     .unwrap();

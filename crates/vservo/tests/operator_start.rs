@@ -178,12 +178,9 @@ fn row_robot_clock_offset_by_minutes_still_tracks_end_to_end() {
             "127.0.0.1:0",
             &["--clock-offset-s", offset_s],
         );
-        // The measurement-age limit at 1 s (8 camera periods, the most allowed) instead of the
-        // shipped 0.5 s: with two daemon-and-simulator pairs on CI's 2-core machine, frames
-        // arrived 0.3 s late and the run went Lost on a stale measurement, a correct stop that
-        // is not what this row measures (the age rule has its own row in tests/safety.rs).
-        let control = "start = \"command\"\nat-end = \"stop\"\nend-hold-s = 0.5\n\
-                       max-measurement-age-s = 1.0";
+        // The measurement-age limit is the test configs' 1 s (LOADED_MACHINE_MAX_AGE): with
+        // two daemon-and-simulator pairs on CI's 2-core machine, frames arrived 0.3 s late.
+        let control = "start = \"command\"\nat-end = \"stop\"\nend-hold-s = 0.5";
         let config = write_config(&dir, &taught, &sim.addr, control, "");
         let mut run = VservoRun::start(&dir, &config, &[]);
         run.wait_can_start(Duration::from_secs(20));
