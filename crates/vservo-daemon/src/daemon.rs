@@ -356,6 +356,7 @@ impl DaemonHandle {
             frames_skipped: self.frames.skipped(),
             vision_errors: self.vision.errors.load(Ordering::Relaxed),
             late_key_sets: self.vision.late_key_sets.load(Ordering::Relaxed),
+            warm_starts: self.vision.warm_starts.load(Ordering::Relaxed),
             commands: self.link.sent.load(Ordering::Relaxed),
             connects: self.link.connects.load(Ordering::Relaxed),
             tick_lateness: report.tick_lateness,

@@ -26,6 +26,9 @@ pub struct FrameCounts {
     /// Frames whose reference frame was not prepared in advance (its key was set on the
     /// latency path, costing about one registration).
     pub late_key_sets: u64,
+    /// Frames measured from a warm start (`vision.warm-start`: rotation and scale from the
+    /// previous frame's tracking error, the full registration skipped).
+    pub warm_starts: u64,
 }
 
 /// The robot link as of one tick.
@@ -163,6 +166,9 @@ pub struct Summary {
     /// Frames whose reference frame was not prepared in advance (its key was set on the
     /// latency path, costing about one registration).
     pub late_key_sets: u64,
+    /// Frames measured from a warm start (`vision.warm-start`: rotation and scale from the
+    /// previous frame's tracking error, the full registration skipped).
+    pub warm_starts: u64,
     /// Commands and stops handed to the link.
     pub commands: u64,
     /// Successful link handshakes.

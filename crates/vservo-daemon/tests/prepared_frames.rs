@@ -192,4 +192,89 @@ fn a_daemon_run_with_reference_frames_sets_no_key_late() {
     assert!(summary.frames_processed >= 20, "{summary:?}");
     assert_eq!(summary.vision_errors, 0);
     assert_eq!(summary.late_key_sets, 0, "keys set on the latency path");
+    // A still view registers confidently: after the first frame, every frame warm-starts.
+    assert!(
+        summary.warm_starts * 10 >= summary.frames_processed * 9,
+        "{summary:?}"
+    );
+}
+
+/// `vision.warm-start` (issue 16): frames registered from the previous frame's tracking error
+/// measure what the full registration measures, and a frame after a jump away from the
+/// prediction (a prior that is wrong) is still measured right, by the fallback.
+#[test]
+fn warm_started_frames_measure_what_full_registrations_measure_and_a_jump_falls_back() {
+    let n_ref = 41; // 5 s
+    let mut renderer = renderer(SIZE, 1.0);
+    let images: Vec<Vec<u8>> = (0..n_ref)
+        .map(|i| view(&mut renderer, &pose(i as f64 * PERIOD_S), SIZE))
+        .collect();
+    // A tracking error of 1 mm in X, and from capture 20 on a jump of 6 mm and 1.5 rad, which
+    // no refinement from the previous error can follow.
+    let truth = |i: u64| {
+        let t = 0.5 + i as f64 * PERIOD_S;
+        let mut p = pose(t);
+        p.0[0] += 0.001;
+        if i >= 20 {
+            p.0[1] += 0.006;
+            p.0[3] += 1.5;
+        }
+        (t, p)
+    };
+    let captures: Vec<(f64, Frame)> = (0..28u64)
+        .map(|i| {
+            let (t, p) = truth(i);
+            let frame = Frame {
+                seq: i,
+                capture_us: 1_000_000_000 + (i as f64 * PERIOD_S * 1e6) as u64,
+                arrival_us: 0,
+                width: SIZE,
+                height: SIZE,
+                pixels: view(&mut renderer, &p, SIZE),
+            };
+            (t, frame)
+        })
+        .collect();
+    let measure = |extra: &str| {
+        let frames = ReferenceFrames::new(SIZE, images.clone()).unwrap();
+        let reference = Arc::new(reference(n_ref, SIZE));
+        let mut step = VisionStep::new(&config(extra), reference, Some(frames)).unwrap();
+        captures
+            .iter()
+            .map(|(t, frame)| {
+                step.prepare(*t).unwrap();
+                let before = step.warm_starts();
+                let m = step.process(frame, *t).unwrap();
+                (m, step.warm_starts() > before)
+            })
+            .unzip::<_, _, Vec<_>, Vec<_>>()
+    };
+    let (warm, from_prior) = measure("");
+    let (cold, none) = measure("[vision]\nwarm-start = false\n");
+    assert!(
+        none.iter().all(|w| !w),
+        "warm starts with warm-start = false"
+    );
+    // No prior for the first capture; the jump's prior is wrong, so that frame fell back.
+    assert!(!from_prior[0] && !from_prior[20], "{from_prior:?}");
+    let kept = from_prior.iter().filter(|&&w| w).count();
+    assert!(
+        kept >= 24,
+        "{kept} of {} frames warm-started",
+        from_prior.len()
+    );
+    for (i, (w, c)) in warm.iter().zip(&cold).enumerate() {
+        let (_, p) = truth(i as u64);
+        let want = geometry::feature(&KEY, &p, F_PX);
+        let d = (w.feature.0 - c.feature.0).abs();
+        assert!(
+            d[0] < 0.02 && d[1] < 0.02 && d[2] < 1e-4 && d[3] < 1e-4,
+            "capture {i}: warm {:?}, full {:?}",
+            w.feature,
+            c.feature
+        );
+        let e = (w.feature.xi_xy() - want.xi_xy()).norm();
+        assert!(e < 0.2, "capture {i}: ξ off by {e} px ({:?})", w.feature);
+        assert!(w.confidence >= vservo_vision::CONFIDENCE_THRESHOLD, "{w:?}");
+    }
 }

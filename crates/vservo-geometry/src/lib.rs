@@ -78,6 +78,18 @@ impl Feature {
             self.theta() + rel.theta(),
         )
     }
+    /// The inverse of [`Feature::compose`]: `self` is key←current and `relay` key←relay; the
+    /// result is relay←current, so `relay.compose(&self.relative_to(relay))` is `self`.
+    #[must_use]
+    pub fn relative_to(&self, relay: &Self) -> Self {
+        let xy = rot2(relay.theta()) * (self.xi_xy() - relay.xi_xy()) / relay.inv_kappa();
+        Self::new(
+            xy.x,
+            xy.y,
+            self.inv_kappa() / relay.inv_kappa(),
+            self.theta() - relay.theta(),
+        )
+    }
 }
 
 /// The camera pose relative to the object plane, `X = (X, Y, Z, Θ)`: metres in the plane's
@@ -179,5 +191,26 @@ pub mod geometry {
         let inv_kappa = a0.norm();
         let theta = (-a0.y).atan2(a0.x);
         Feature(Vector4::new(q0.x, q0.y, inv_kappa, theta))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_to_undoes_compose() {
+        let relay = Feature::new(12.5, -7.25, 1.3, 0.4);
+        let current = Feature::new(-3.0, 20.0, 0.8, -0.9);
+        let rel = current.relative_to(&relay);
+        let back = relay.compose(&rel);
+        assert!(
+            (back.0 - current.0).norm() < 1e-12,
+            "{back:?} vs {current:?}"
+        );
+        let again = relay.compose(&current).relative_to(&relay);
+        assert!((again.0 - current.0).norm() < 1e-12, "{again:?}");
+        assert!((current.relative_to(&Feature::KEY).0 - current.0).norm() < 1e-12);
+        assert!((current.relative_to(&current).0 - Feature::KEY.0).norm() < 1e-12);
     }
 }

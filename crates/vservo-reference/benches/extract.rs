@@ -1,6 +1,7 @@
 //! Extraction throughput at 256x256 on one thread: the registration alone next to the whole
 //! extraction per frame (crop, registration, relay bookkeeping), so one run shows that
-//! extraction is bounded by registration. Frames are the bank's spiral (VSERVO_BANK) decoded
+//! extraction is bounded by registration; the whole extraction with and without the warm
+//! start (`ExtractConfig::warm_start`), in the same run. Frames are the bank's spiral (VSERVO_BANK) decoded
 //! once up front, so file decoding is not part of either figure.
 
 #![allow(
@@ -45,15 +46,22 @@ fn bench(c: &mut Criterion) {
         });
     });
     g.throughput(Throughput::Elements(n));
-    g.bench_function("whole_extraction", |b| {
-        b.iter(|| {
-            let mut ex = Extractor::new(ExtractConfig::default()).expect("plan");
-            for f in &frames {
-                ex.push(&f.view().expect("view")).expect("push");
-            }
-            std::hint::black_box(ex.finish(None).expect("finish"))
+    let mut full = ExtractConfig::default();
+    full.warm_start = false;
+    for (name, cfg) in [
+        ("whole_extraction", ExtractConfig::default()),
+        ("whole_extraction_without_warm_start", full),
+    ] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let mut ex = Extractor::new(cfg.clone()).expect("plan");
+                for f in &frames {
+                    ex.push(&f.view().expect("view")).expect("push");
+                }
+                std::hint::black_box(ex.finish(None).expect("finish"))
+            });
         });
-    });
+    }
     g.finish();
 }
 

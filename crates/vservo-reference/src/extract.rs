@@ -60,6 +60,12 @@ pub struct ExtractConfig {
     pub focal_px: Option<f64>,
     /// Interpolate unregistrable frames and mark them instead of failing (default false).
     pub skip_bad: bool,
+    /// Register a frame from the linear prediction of the previous good frames when the last
+    /// frame registered confidently (`vservo_vision::Registrar::register_near`: rotation and
+    /// scale from the prediction instead of the log-polar POC, the full registration when the
+    /// result is not confident; the POC peak of the relay rule is Step 4's either way).
+    /// Default true.
+    pub warm_start: bool,
     /// Registration settings; their size is overwritten by `size`.
     pub registration: vservo_vision::Config,
 }
@@ -79,6 +85,7 @@ impl ExtractConfig {
             filter: Filter::paper(),
             focal_px: None,
             skip_bad: false,
+            warm_start: true,
             registration: vservo_vision::Config::new(size, size),
         }
     }
@@ -164,6 +171,8 @@ pub struct Extraction {
     pub relays: Vec<RelaySwitch>,
     /// Registrations performed (≥ frames − 1; more when relays were tried).
     pub registrations: usize,
+    /// Of those, the ones kept from the warm start's prior ([`ExtractConfig::warm_start`]).
+    pub warm_starts: usize,
 }
 
 /// Streaming extractor: feed frames in order with [`Extractor::push`], then
@@ -187,6 +196,7 @@ pub struct Extractor {
     bad: Vec<bool>,
     relays: Vec<RelaySwitch>,
     registrations: usize,
+    warm_starts: usize,
     frame_size: Option<(usize, usize)>,
 }
 
@@ -232,6 +242,7 @@ impl Extractor {
             bad: Vec::new(),
             relays: Vec::new(),
             registrations: 0,
+            warm_starts: 0,
             frame_size: None,
         })
     }
@@ -301,7 +312,8 @@ impl Extractor {
             return Ok(Feature::KEY);
         }
 
-        let first = self.register_cur(index)?;
+        let prior = self.prior();
+        let first = self.register_cur(index, prior)?;
         let mut chosen = (self.compose(first), first.peak, first.confidence);
         let mut reason = None;
         if first.peak < self.cfg.relay_threshold {
@@ -327,7 +339,7 @@ impl Extractor {
                 });
                 self.anchor = prev;
                 self.anchor_xi = relay_xi;
-                let second = self.register_cur(index)?;
+                let second = self.register_cur(index, prior)?;
                 chosen = (self.compose(second), second.peak, second.confidence);
             }
         }
@@ -357,21 +369,49 @@ impl Extractor {
         Ok(xi)
     }
 
-    fn register_cur(&mut self, index: usize) -> Result<Registration, ReferenceError> {
+    /// Registers the current crop against the key/relay; from `prior` (key←current) when given.
+    fn register_cur(
+        &mut self,
+        index: usize,
+        prior: Option<Feature>,
+    ) -> Result<Registration, ReferenceError> {
         let n = self.cfg.size;
-        let view = ImageView::new(n, n, &self.cur).map_err(|source| ReferenceError::Vision {
+        let vision = |source| ReferenceError::Vision {
             path: Default::default(),
             index,
             source,
-        })?;
+        };
+        let view = ImageView::new(n, n, &self.cur).map_err(vision)?;
         self.registrations += 1;
-        self.reg
-            .register(&view)
-            .map_err(|source| ReferenceError::Vision {
-                path: Default::default(),
-                index,
-                source,
-            })
+        let r = match prior {
+            Some(p) => self
+                .reg
+                .register_near(&view, &p.relative_to(&self.anchor_xi)),
+            None => self.reg.register(&view),
+        }
+        .map_err(vision)?;
+        self.warm_starts += usize::from(r.from_prior);
+        Ok(r)
+    }
+
+    /// The warm start's prior ([`ExtractConfig::warm_start`]): the linear prediction from the
+    /// two previous good frames (the last one alone after the first), when the last frame was
+    /// registered confidently.
+    fn prior(&self) -> Option<Feature> {
+        let last = self.xi.len().checked_sub(1)?;
+        let usable = self.cfg.warm_start
+            && !self.bad[last]
+            && self.confidence[last] >= vservo_vision::CONFIDENCE_THRESHOLD;
+        usable.then(|| self.prediction().unwrap_or(self.xi[last]))
+    }
+
+    /// The linear prediction of this frame's ξ from the two previous good frames.
+    fn prediction(&self) -> Option<Feature> {
+        let mut good = (0..self.xi.len()).rev().filter(|&i| !self.bad[i]);
+        let (g0, g1) = (good.next()?, good.next()?);
+        let (a, b) = (self.xi[g0], self.xi[g1]);
+        let s = (self.xi.len() - g0) as f64 / (g0 - g1) as f64;
+        Some(Feature(a.0 + (a.0 - b.0) * s))
     }
 
     /// key←anchor ∘ anchor←current (DESIGN.md §1), θ unwrapped near the last frame's.
@@ -385,14 +425,8 @@ impl Extractor {
     /// Largest displacement (px, over the image corners) between `xi` and its linear
     /// prediction from the two previous good frames.
     fn jump_px(&self, xi: &Feature) -> f64 {
-        let mut good = (0..self.xi.len()).rev().filter(|&i| !self.bad[i]);
-        let (Some(g0), Some(g1)) = (good.next(), good.next()) else {
-            return 0.0;
-        };
-        let (a, b) = (self.xi[g0], self.xi[g1]);
-        let s = (self.xi.len() - g0) as f64 / (g0 - g1) as f64;
-        let pred = Feature(a.0 + (a.0 - b.0) * s);
-        corner_distance(&pred, xi, self.cfg.size)
+        self.prediction()
+            .map_or(0.0, |pred| corner_distance(&pred, xi, self.cfg.size))
     }
 
     fn record(&mut self, xi: Feature, peak: f64, confidence: f64, relay: usize, bad: bool) {
@@ -485,6 +519,7 @@ impl Extractor {
             raw_dxi: raw,
             relays: self.relays,
             registrations: self.registrations,
+            warm_starts: self.warm_starts,
         })
     }
 }

@@ -49,3 +49,37 @@ fn bank_videos_meet_the_issue_bounds_and_beat_the_naive_chain() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// The warm start (issue 16): the spiral video extracted from each frame's prediction gives
+/// the reference of the full registrations, frame by frame, with most frames warm-started.
+#[test]
+fn warm_start_gives_the_reference_of_the_full_registrations() {
+    let dir = util::bank().join("videos").join("spiral");
+    let warm = util::extract(&dir, ExtractConfig::default()).expect("extraction");
+    let mut cfg = ExtractConfig::default();
+    cfg.warm_start = false;
+    let cold = util::extract(&dir, cfg).expect("extraction");
+    let (a, b) = (warm.reference.samples(), cold.reference.samples());
+    assert_eq!(a.len(), b.len());
+    let worst = a
+        .iter()
+        .zip(b)
+        .map(|(w, c)| {
+            let d = (w.xi.0 - c.xi.0).abs();
+            (d[0].max(d[1]), d[2].max(d[3]))
+        })
+        .fold((0.0f64, 0.0f64), |m, d| (m.0.max(d.0), m.1.max(d.1)));
+    println!(
+        "spiral: {} of {} registrations warm-started; warm vs full: max |Δξxy| {:.4} px, \
+         max |Δ1/κ|, |Δθ| {:.2e}",
+        warm.warm_starts, warm.registrations, worst.0, worst.1
+    );
+    assert_eq!(cold.warm_starts, 0);
+    assert!(
+        warm.warm_starts * 10 >= warm.registrations * 8,
+        "{} of {} warm-started",
+        warm.warm_starts,
+        warm.registrations
+    );
+    assert!(worst.0 < 0.02 && worst.1 < 1e-4, "{worst:?}");
+}

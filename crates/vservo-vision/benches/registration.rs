@@ -1,6 +1,6 @@
 //! Speed of the registration stages on 256x256 images, in one run (issue 3): a bare complex
-//! f32 2-D FFT with rustfft (the yardstick), translation-only POC, and the full registration
-//! against a precomputed key.
+//! f32 2-D FFT with rustfft (the yardstick), translation-only POC, the full registration
+//! against a precomputed key, and the registration from a nearby prior (tracking).
 
 #![allow(
     missing_docs,
@@ -34,6 +34,22 @@ fn stages(c: &mut Criterion) {
     });
     c.bench_function("register_full_256", |b| {
         b.iter(|| reg.register(black_box(&similar)).expect("register"))
+    });
+    // Tracking: the same pair from the previous frame's result (θ 0.5°, 1/κ 0.5 %, 1 px off).
+    let prior = {
+        let f = reg.register(&similar).expect("register").feature;
+        vservo_vision::Feature::new(
+            f.xi_x() + 1.0,
+            f.xi_y() - 0.5,
+            f.inv_kappa() * 1.005,
+            f.theta() + 0.5f64.to_radians(),
+        )
+    };
+    c.bench_function("register_near_256", |b| {
+        b.iter(|| {
+            reg.register_near(black_box(&similar), black_box(&prior))
+                .expect("register_near")
+        })
     });
     let mut cfg = Config::new(N, N);
     cfg.refine_iterations = 0;

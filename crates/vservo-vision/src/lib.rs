@@ -10,7 +10,9 @@
 //! resampled log-magnitude spectra (Eq. (5)) with the paper's band cut; the θ / θ+π ambiguity
 //! resolved by the higher translation peak (Step 4); then, beyond the paper, a Gauss-Newton
 //! refinement of all four parameters on the image intensities. Everything is planned once per
-//! size; a per-frame call allocates nothing.
+//! size; a per-frame call allocates nothing. In a video or a tracking loop,
+//! [`Registrar::register_near`] starts from a nearby frame's result: its θ and 1/κ replace the
+//! log-polar estimate, and a result that is not confident is registered from scratch.
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or

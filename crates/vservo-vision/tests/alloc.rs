@@ -45,7 +45,7 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 #[test]
-fn register_translate_and_undistort_allocate_nothing_after_warm_up() {
+fn register_register_near_translate_and_undistort_allocate_nothing_after_warm_up() {
     let n = 128;
     let tex = Texture::new(5);
     let key = render(&tex, n, n, (0.0, 0.0), 1.0, 0.0, 1.0, 1);
@@ -97,7 +97,12 @@ fn register_translate_and_undistort_allocate_nothing_after_warm_up() {
     for _ in 0..3 {
         for f in &frames {
             let view = ImageView::new(n, n, f).expect("view");
-            peaks += reg.register(&view).expect("register").peak;
+            let r = reg.register(&view).expect("register");
+            peaks += r.peak;
+            // From the frame's own registration, and from a wrong prior (the fallback).
+            peaks += reg.register_near(&view, &r.feature).expect("near").peak;
+            let wrong = vservo_vision::Feature::new(0.0, 0.0, 1.0, r.feature.theta() + 1.6);
+            peaks += reg.register_near(&view, &wrong).expect("near").peak;
             peaks += reg.translate(&view).expect("poc").peak;
             peaks += masked.register(&view).expect("register").peak;
             und.undistort(&view, &mut undistorted).expect("undistort");

@@ -110,6 +110,70 @@ fn theta_plus_pi_ambiguity_is_resolved_by_the_translation_peak_even_without_refi
     }
 }
 
+/// `register_near` from a prior a frame away (θ 2° off, 1/κ 2 % off, 3 px off) lands where
+/// `register` lands, with Step 4's peak; from a prior that is wrong (θ 90° off) it falls back
+/// to `register` and still gives the right answer.
+#[test]
+fn register_near_from_a_nearby_prior_matches_register_and_a_wrong_prior_falls_back() {
+    let tex = Texture::new(21);
+    let mut reg = registrar(N);
+    let key = render(&tex, N, N, (0.0, 0.0), 1.0, 0.0, 1.0, 1);
+    reg.set_key(&ImageView::new(N, N, &key).expect("view"))
+        .expect("key");
+    for (i, &(xi, inv_kappa, deg)) in [
+        ((3.5, -6.25), 1.08, 12.0f64),
+        ((-14.0, 9.0), 0.9, -35.0),
+        ((20.0, 17.5), 1.15, 170.0),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let theta = deg.to_radians();
+        let cur = render(&tex, N, N, xi, inv_kappa, theta, 1.0, 10 + i as u64);
+        let view = ImageView::new(N, N, &cur).expect("view");
+        let full = reg.register(&view).expect("register");
+        let prior = vservo_vision::Feature::new(
+            xi.0 + 3.0,
+            xi.1 - 2.0,
+            inv_kappa * 1.02,
+            theta + 2f64.to_radians(),
+        );
+        let near = reg.register_near(&view, &prior).expect("register_near");
+        for (name, r) in [("register", &full), ("register_near", &near)] {
+            let et = angle_diff(r.feature.theta(), theta).to_degrees();
+            let es = 100.0 * (r.feature.inv_kappa() / inv_kappa - 1.0);
+            let exy = (r.feature.xi_x() - xi.0).hypot(r.feature.xi_y() - xi.1);
+            assert!(
+                et.abs() < 0.02 && es.abs() < 0.05 && exy < 0.05,
+                "{name} {xi:?} {inv_kappa} {deg}°: e_θ {et}°, e_scale {es} %, e_xy {exy} px"
+            );
+            assert!(r.confidence >= vservo_vision::CONFIDENCE_THRESHOLD, "{r:?}");
+        }
+        // The same minimum from either start, to the refinement's tolerance.
+        let d = (near.feature.0 - full.feature.0).abs();
+        assert!(
+            d[0] < 0.01 && d[1] < 0.01 && d[2] < 1e-4 && d[3] < 1e-4,
+            "{d:?}"
+        );
+        assert!(near.peak > 0.15 && near.rotation_peak == 0.0, "{near:?}");
+        assert!(near.from_prior && !full.from_prior, "{near:?}");
+
+        let wrong =
+            vservo_vision::Feature::new(xi.0, xi.1, inv_kappa, theta + std::f64::consts::FRAC_PI_2);
+        let fell_back = reg.register_near(&view, &wrong).expect("register_near");
+        assert_eq!(
+            fell_back.feature, full.feature,
+            "{deg}°: the fallback is register"
+        );
+        assert!(!fell_back.from_prior);
+        let unusable = vservo_vision::Feature::new(f64::NAN, 0.0, 1.0, 0.0);
+        assert_eq!(
+            reg.register_near(&view, &unusable).expect("nan prior"),
+            full
+        );
+    }
+}
+
 #[test]
 fn non_square_sizes_register() {
     let tex = Texture::new(15);

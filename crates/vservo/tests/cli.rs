@@ -203,6 +203,9 @@ fn bench_json_reports_the_three_stages() {
         v["register_us"].as_f64().unwrap(),
     );
     assert!(fft > 0.0 && poc > fft && reg > poc, "{v}");
+    // Tracking skips Steps 1-3: cheaper than the registration, dearer than a translation.
+    let near = v["register_near_us"].as_f64().unwrap();
+    assert!(near > poc && near < reg, "{v}");
     // The real-input transform registration runs: about half the complex one, below a POC.
     let real_fft = v["real_fft_us"].as_f64().unwrap();
     assert!(real_fft > 0.0 && real_fft < poc, "{v}");

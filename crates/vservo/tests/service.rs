@@ -44,6 +44,7 @@ fn assert_status_shape(v: &Value) {
         "frames_skipped",
         "vision_errors",
         "late_key_sets",
+        "warm_starts",
     ] {
         assert!(v[key].is_u64(), "{key}: {v}");
     }

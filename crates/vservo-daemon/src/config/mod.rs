@@ -150,6 +150,11 @@ pub struct VisionConfig {
     pub min_peak: f64,
     /// Gauss-Newton refinement steps after POC (vservo-vision). Default 3.
     pub refine_iterations: usize,
+    /// Register a frame from the previous frame's tracking error when that one was confident
+    /// (`vservo_vision::Registrar::register_near`: rotation and scale from the prior instead of
+    /// the log-polar POC, the full registration when the result is not confident). Default
+    /// true.
+    pub warm_start: bool,
     /// Fault injection for tests and diagnostics, s, 0..=10: the vision thread sleeps this
     /// long after each registration before publishing it, as if the vision step were that
     /// much slower (an overload test: frames are skipped and counted, the control thread keeps
@@ -164,6 +169,7 @@ impl Default for VisionConfig {
             key_fallback_peak: 0.3,
             min_peak: 0.05,
             refine_iterations: 3,
+            warm_start: true,
             extra_delay_s: 0.0,
         }
     }

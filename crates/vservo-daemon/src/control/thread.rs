@@ -273,6 +273,7 @@ fn snapshot(
             skipped: w.frames.skipped(),
             vision_errors: w.vision.errors.load(Ordering::Relaxed),
             late_key_sets: w.vision.late_key_sets.load(Ordering::Relaxed),
+            warm_starts: w.vision.warm_starts.load(Ordering::Relaxed),
         },
         requests_applied,
         latency: Latency::default(),

@@ -22,6 +22,7 @@
 //!   "error":{"xi_x":px,"xi_y":px,"inv_kappa":..,"theta":rad},"xi_c":{same keys},"peak":..,
 //!   "confidence":..,"relay":n,"z0_m":m,"theta0_rad":rad,"t_ref_s":s,"frames_received":n,
 //!   "frames_processed":n,"frames_skipped":n,"vision_errors":n,"late_key_sets":n,
+//!   "warm_starts":n,
 //!   "latency":{"capture_to_command":{"count":n,"p50_us":n,"p99_us":n,"max_us":n},
 //!   "arrival_to_command":{same keys}},"can_start":bool,"lost":null|{"reason":"low-peak"|..,
 //!   "text":..}}` — every field from the control tick `tick` (one snapshot,

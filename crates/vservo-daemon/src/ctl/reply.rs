@@ -73,6 +73,8 @@ pub struct Status {
     pub vision_errors: u64,
     /// Frames whose reference frame was not prepared in advance.
     pub late_key_sets: u64,
+    /// Frames measured from a warm start (`vision.warm-start`).
+    pub warm_starts: u64,
     /// The run's latency figures so far (as the exit summary reports them at the end).
     pub latency: Latency,
     /// Whether a start would be accepted now.
@@ -210,6 +212,7 @@ impl Reply {
                 frames_skipped: s.frames.skipped,
                 vision_errors: s.frames.vision_errors,
                 late_key_sets: s.frames.late_key_sets,
+                warm_starts: s.frames.warm_starts,
                 latency: Latency {
                     capture_to_command: (&s.latency.capture_to_command).into(),
                     arrival_to_command: (&s.latency.arrival_to_command).into(),

@@ -36,6 +36,15 @@
 //! Without `reference.frames` (or with `vision.use-reference-frames = false`) every frame is
 //! registered against the key; without frames the key is the first camera frame.
 //!
+//! # Warm start
+//! With `vision.warm-start` (default), a frame whose predecessor registered confidently is
+//! registered from it ([`Registrar::register_near`]): the predecessor's tracking error
+//! `e = ξ_ref(t_prev)⁻¹ ∘ ξ_c(prev)` carried to this capture, `ξ_ref(t) ∘ e`, gives the θ and
+//! 1/κ of Algorithm 1 Step 4 in place of the log-polar estimate of Steps 1-3, and Step 4's
+//! translation POC and the refinement run as ever. A result below the confidence threshold is
+//! registered again from scratch, so a wrong prior (a jump, a relay far off) costs time, not
+//! a measurement. The prior lapses after a confident-less frame or a gap of 0.5 s.
+//!
 //! Nothing here allocates per frame ([`VisionStep::process`]).
 //!
 //! # The vision thread
@@ -75,6 +84,9 @@ pub const PREPARED_FRAMES: usize = 3;
 
 /// The reference frames wanted next, by priority: at most the prepared ones and the one in use.
 const WANTED: usize = PREPARED_FRAMES + 1;
+
+/// A tracking error older than this (µs between captures) is no prior for a warm start.
+const WARM_START_MAX_GAP_US: u64 = 500_000;
 
 /// A registrar on its way to, or back from, the preparer: the reference frame whose key it
 /// is to hold, and whether setting it worked.
@@ -123,6 +135,14 @@ pub struct VisionStep {
     capture_interval_s: f64,
     processed: u64,
     late_key_sets: u64,
+    /// `vision.warm-start`: register from [`VisionStep::tracking`] when there is one.
+    warm_start: bool,
+    /// The last confident measurement's tracking error, ξ_c relative to ξ_ref at its capture
+    /// (`ξ_ref(t)⁻¹ ∘ ξ_c`), with its capture time (µs): the next frame's prior is
+    /// `ξ_ref(t_next) ∘ error`, seen from the image it is registered against.
+    tracking: Option<(Feature, u64)>,
+    /// Frames whose measurement came from a warm start (no fallback).
+    warm_starts: u64,
 }
 
 impl std::fmt::Debug for VisionStep {
@@ -188,6 +208,9 @@ impl VisionStep {
             capture_interval_s: cfg.camera.period_s,
             processed: 0,
             late_key_sets: 0,
+            warm_start: cfg.vision.warm_start,
+            tracking: None,
+            warm_starts: 0,
         })
     }
 
@@ -519,28 +542,50 @@ impl VisionStep {
         }
         let view = self.crop(frame)?;
         let samples = self.reference.samples();
+        let at_capture = self.reference.evaluate(t_s).xi;
+        // The prior of a warm start: the last tracking error carried to this capture's ξ_ref,
+        // unless it is older than the staleness a measurement may have.
+        let predicted = self
+            .tracking
+            .filter(|&(_, us)| {
+                self.warm_start && frame.capture_us.saturating_sub(us) <= WARM_START_MAX_GAP_US
+            })
+            .map(|(error, _)| at_capture.compose(&error));
         let (mut feature, mut peak, mut confidence, mut relay) = (Feature::KEY, 0.0, 0.0, 0);
+        let mut warm = false;
         if j != 0 {
-            let r = self.relay.register(&view)?;
+            let r = match predicted {
+                Some(p) => self
+                    .relay
+                    .register_near(&view, &p.relative_to(&samples[j].xi))?,
+                None => self.relay.register(&view)?,
+            };
             // ξ_c = ξ_ref[j] ∘ ξ(j → current), DESIGN.md §1.
             feature = samples[j].xi.compose(&r.feature);
-            (peak, confidence) = (r.peak, r.confidence);
+            (peak, confidence, warm) = (r.peak, r.confidence, r.from_prior);
             relay = j;
         }
         if j == 0 || peak < self.fallback_peak || confidence < CONFIDENCE_THRESHOLD {
-            let r = self.key.register(&view)?;
+            // Against the key, the prior only when the key is the image of choice (j = 0): a
+            // fallback follows a doubtful registration, which may have come from the prior.
+            let r = match predicted.filter(|_| j == 0) {
+                Some(p) => self.key.register_near(&view, &p)?,
+                None => self.key.register(&view)?,
+            };
             // The more confident registration wins (the peak is fooled by what does not move
             // with the scene: a gripper in view, a large occluder).
             if j == 0 || r.confidence > confidence {
                 feature = r.feature;
-                (peak, confidence) = (r.peak, r.confidence);
+                (peak, confidence, warm) = (r.peak, r.confidence, r.from_prior);
                 relay = 0;
             }
         }
         // θ of a key registration is wrapped; keep it continuous with the unwrapped reference.
-        let near = self.reference.evaluate(t_s).xi.theta();
-        feature.0[3] = unwrap_near(feature.0[3], near);
+        feature.0[3] = unwrap_near(feature.0[3], at_capture.theta());
+        self.tracking = (confidence >= CONFIDENCE_THRESHOLD)
+            .then(|| (feature.relative_to(&at_capture), frame.capture_us));
         self.processed += 1;
+        self.warm_starts += u64::from(warm);
         self.note_capture(t_s, frame.capture_us);
         Ok(Measurement {
             feature,
@@ -558,6 +603,12 @@ impl VisionStep {
     #[must_use]
     pub fn processed(&self) -> u64 {
         self.processed
+    }
+
+    /// Frames measured from a warm start so far (`vision.warm-start`; see the module docs).
+    #[must_use]
+    pub fn warm_starts(&self) -> u64 {
+        self.warm_starts
     }
 
     /// Frames whose reference frame had not been prepared ([`VisionStep::prepare`]), so its

@@ -32,6 +32,8 @@ pub struct VisionShared {
     pub errors: AtomicU64,
     /// Frames whose reference frame had not been prepared ([`VisionStep::late_key_sets`]).
     pub late_key_sets: AtomicU64,
+    /// Frames measured from a warm start ([`VisionStep::warm_starts`]).
+    pub warm_starts: AtomicU64,
     /// The web view's copies of each frame and its reference frame (`service.web-listen`
     /// only).
     pub views: Option<ViewBoard>,
@@ -105,6 +107,9 @@ impl VisionStep {
                 shared
                     .late_key_sets
                     .store(self.late_key_sets(), Ordering::Relaxed);
+                shared
+                    .warm_starts
+                    .store(self.warm_starts(), Ordering::Relaxed);
             }
             Err(e) => {
                 let n = shared.errors.fetch_add(1, Ordering::Relaxed);

@@ -57,7 +57,11 @@ impl Registrar {
     }
 
     /// The refinement from one Step 4 start.
-    fn refine_from(&mut self, lp_peak: Peak, (peak, theta, inv_kappa0): Start) -> Registration {
+    pub(super) fn refine_from(
+        &mut self,
+        lp_peak: Peak,
+        (peak, theta, inv_kappa0): Start,
+    ) -> Registration {
         let (w, h) = (self.w, self.h);
         let coarse = Warp::from_feature(peak.dx, peak.dy, inv_kappa0, theta);
 
@@ -201,6 +205,7 @@ impl Registrar {
             offset,
             zncc: q.zncc,
             overlap: q.overlap,
+            from_prior: false,
         }
     }
 

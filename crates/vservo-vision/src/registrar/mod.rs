@@ -71,7 +71,8 @@ pub struct Registration {
     /// Height of the translation POC peak of the chosen θ candidate (Algorithm 1 Step 4), in
     /// 0..1: the confidence of the match. Identical images give 1, unrelated images ~0.
     pub peak: f64,
-    /// Height of the log-polar POC peak (rotation and scale, Step 3), in 0..1.
+    /// Height of the log-polar POC peak (rotation and scale, Step 3), in 0..1; 0 from
+    /// [`Registrar::register_near`], which takes rotation and scale from its prior.
     pub rotation_peak: f64,
     /// Confidence of the registration, in [0, 1]: the median over 4x4 blocks of the key view of
     /// the zero-mean normalised correlation between the key and the current image aligned by
@@ -95,6 +96,9 @@ pub struct Registration {
     pub zncc: f64,
     /// Fraction of the key's pixels that the aligned current image covers.
     pub overlap: f64,
+    /// Whether [`Registrar::register_near`] kept the result from its prior (Steps 1-3
+    /// skipped) rather than registering from scratch.
+    pub from_prior: bool,
 }
 
 /// Result of [`Registrar::translate`]: translation-only POC (Eq. (4)).
@@ -481,6 +485,68 @@ impl Registrar {
             }
         }
         Ok(best)
+    }
+
+    /// Registers `current` against the key starting from `prior`, the registration of a
+    /// nearby frame against the same key (in a video or a tracking loop, the previous frame's,
+    /// or a prediction from it): Algorithm 1 Step 4 and the refinement at the prior's θ and
+    /// 1/κ, in place of the log-polar estimate of Steps 1-3 and the θ + π candidate. The
+    /// translation still comes from Step 4's POC, so [`Registration::peak`] means what it
+    /// means for [`Registrar::register`]; [`Registration::rotation_peak`] is 0 (no Step 3).
+    ///
+    /// When that result's confidence is below [`Config::candidate_confidence`] (the prior was
+    /// wrong, the view changed), the frame is registered from scratch by
+    /// [`Registrar::register`] and the more trustworthy of the two results is returned: a
+    /// prior can save time, never cost a registration. A prior that is not finite or whose
+    /// 1/κ lies outside `[1/4, 4]` goes straight to [`Registrar::register`]. Allocates nothing.
+    ///
+    /// # Errors
+    /// As [`Registrar::register`].
+    pub fn register_near(
+        &mut self,
+        current: &ImageView<'_>,
+        prior: &Feature,
+    ) -> Result<Registration, VisionError> {
+        let usable =
+            prior.0.iter().all(|v| v.is_finite()) && (0.25..=4.0).contains(&prior.inv_kappa());
+        if !self.key_set || !usable {
+            return self.register(current);
+        }
+        self.load(current)?;
+        self.cur_r_sigma = f64::NAN;
+        let (theta, inv_kappa) = (prior.theta(), prior.inv_kappa());
+        self.warp_current(Warp {
+            b: Complex64::from_polar(1.0 / inv_kappa, theta),
+            c: Complex64::new(0.0, 0.0),
+        });
+        self.window_warped(WarpedWindow::Taper);
+        self.fft.forward(&mut self.windowed, &mut self.spec);
+        let mut peak = self.translation_peak(Second::Conj, true);
+        // The POC surface is periodic: of a shift's aliases, the one nearest the prior's.
+        let nearest = |d: f64, prior: f64, n: usize| {
+            let n = n as f64;
+            d + n * ((prior - d) / n).round()
+        };
+        peak.dx = nearest(peak.dx, prior.xi_x(), self.w);
+        peak.dy = nearest(peak.dy, prior.xi_y(), self.h);
+        let no_step_3 = Peak {
+            dx: 0.0,
+            dy: 0.0,
+            height: 0.0,
+        };
+        let near = Registration {
+            from_prior: true,
+            ..self.refine_from(no_step_3, (peak, theta, inv_kappa))
+        };
+        if near.confidence >= self.cfg.candidate_confidence {
+            return Ok(near);
+        }
+        let full = self.register(current)?;
+        Ok(if preferred(&near, &full, self.cfg.candidate_confidence) {
+            near
+        } else {
+            full
+        })
     }
 
     /// [`Config::zoom_in_pass`]: Steps 1-3 on `g_s(q) = g(ZOOM_IN_SPACING·q)`, which shows a

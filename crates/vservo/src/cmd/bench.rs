@@ -12,9 +12,10 @@ pub struct Args {
     /// Image size N (N x N pixels, [32, 4096], default 256 as in the paper).
     #[arg(long, default_value_t = 256, value_parser = super::int_in(32usize, 4096))]
     pub size: usize,
-    /// Print one JSON object {"size","fft_us","real_fft_us","poc_us","register_us"}: `fft_us`
-    /// is the yardstick (complex f32 2-D FFT, natural order), `real_fft_us` the real-input
-    /// transform registration runs.
+    /// Print one JSON object {"size","fft_us","real_fft_us","poc_us","register_us",
+    /// "register_near_us"}: `fft_us` is the yardstick (complex f32 2-D FFT, natural order),
+    /// `real_fft_us` the real-input transform registration runs, `register_near_us` the
+    /// registration of the same pair from a prior a frame away (tracking, `register_near`).
     #[arg(long)]
     pub json: bool,
 }
@@ -69,6 +70,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             failed = Some(e);
         }
     });
+    // The previous frame's result a frame away: 1 % of N, 0.5 % in 1/κ, 0.5° in θ.
+    let prior = reg.register(&similar).map(|r| {
+        let f = r.feature;
+        vservo_vision::Feature::new(
+            f.xi_x() + 0.01 * n as f64,
+            f.xi_y() - 0.005 * n as f64,
+            f.inv_kappa() * 1.005,
+            f.theta() + 0.5f64.to_radians(),
+        )
+    });
+    let prior = prior.context("registration failed on the benchmark images")?;
+    let register_near_us = median_us(|| {
+        if let Err(e) = reg.register_near(std::hint::black_box(&similar), &prior) {
+            failed = Some(e);
+        }
+    });
     if let Some(e) = failed {
         return Err(e).context("registration failed on the benchmark images");
     }
@@ -79,6 +96,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "real_fft_us": real_fft_us,
             "poc_us": poc_us,
             "register_us": register_us,
+            "register_near_us": register_near_us,
         });
         println!("{obj}");
     } else {
@@ -95,6 +113,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!(
             "  full registration               {register_us:>9.1} us  ({:.2} FFT-times)",
             register_us / fft_us
+        );
+        println!(
+            "  registration from a prior       {register_near_us:>9.1} us  ({:.2} FFT-times)",
+            register_near_us / fft_us
         );
     }
     Ok(())

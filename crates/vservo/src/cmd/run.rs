@@ -313,6 +313,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "frames_skipped": s.frames_skipped,
         "vision_errors": s.vision_errors,
         "late_key_sets": s.late_key_sets,
+        "warm_starts": s.warm_starts,
         "commands": s.commands,
         "connects": s.connects,
         "tick_lateness": pct(&s.tick_lateness),
