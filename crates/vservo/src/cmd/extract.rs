@@ -57,6 +57,11 @@ pub struct Args {
     /// Interpolate unregistrable frames (marked in the file) instead of failing.
     #[arg(long)]
     pub skip_bad: bool,
+    /// Register every frame from scratch (Algorithm 1 first) instead of from the prediction
+    /// of the previous good frames (the warm start: the same reference to a few thousandths
+    /// of a pixel, about a fifth faster).
+    #[arg(long)]
+    pub no_warm_start: bool,
     /// Write figures (SVG and PNG) into this folder: xi_ref (Fig. 5) and dxi_ref (Figs. 11/12).
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
@@ -94,6 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.filter = args.filter.or(file.filter).unwrap_or_else(Filter::paper);
     cfg.focal_px = args.focal_px.or(file.focal_length_px);
     cfg.skip_bad = args.skip_bad || file.skip_bad.unwrap_or(false);
+    cfg.warm_start = !args.no_warm_start && file.warm_start.unwrap_or(true);
 
     let bar = if std::io::stderr().is_terminal() {
         let bar = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0) as u64);
@@ -151,6 +157,7 @@ struct Settings {
     filter: Option<Filter>,
     focal_length_px: Option<f64>,
     skip_bad: Option<bool>,
+    warm_start: Option<bool>,
 }
 
 fn filter_from_text<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Filter>, D::Error> {
