@@ -52,7 +52,18 @@ fn report(name: &str, mut us: Vec<f64>) -> f64 {
 /// The latency path ([`capture_to_command_median`]) and what authentication adds to it
 /// ([`tag_per_frame`]), measured in one run, and their ratio.
 fn capture_to_command(c: &mut Criterion) {
-    let capture_median = capture_to_command_median(c);
+    let capture_median = capture_to_command_median(c, "capture_to_command_256", "");
+    // The same path with every frame registered from scratch, in the same run.
+    let cold_median = capture_to_command_median(
+        c,
+        "capture_to_command_256_without_warm_start",
+        "[vision]\nwarm-start = false\n",
+    );
+    println!(
+        "capture_to_command with / without the warm start: {capture_median:.1} / \
+         {cold_median:.1} µs = {:.3}",
+        capture_median / cold_median
+    );
     let tag_median = tag_per_frame(c);
     println!(
         "authentication per frame / capture_to_command: {tag_median:.1} / {capture_median:.1} µs \
@@ -94,7 +105,7 @@ fn view_per_frame(c: &mut Criterion) -> f64 {
 /// handoff → control tick → command, on one thread: the computation on the latency path. The
 /// daemon adds the wait for the next control tick (uniform in one period, 0..1 ms at 1 kHz).
 /// Returns the median, µs.
-fn capture_to_command_median(c: &mut Criterion) -> f64 {
+fn capture_to_command_median(c: &mut Criterion, name: &str, vision: &str) -> f64 {
     let n_ref = 24;
     let mut renderer = renderer(SIZE, 1.5);
     let images = (0..n_ref)
@@ -102,7 +113,10 @@ fn capture_to_command_median(c: &mut Criterion) -> f64 {
         .collect();
     let reference = Arc::new(reference(n_ref, SIZE));
     let cfg = Config::parse(
-        "[reference]\nfile = \"r.csv\"\n[control]\nmode = \"preview\"\nstart = \"immediate\"\n",
+        &format!(
+            "[reference]\nfile = \"r.csv\"\n[control]\nmode = \"preview\"\nstart = \"immediate\"\n\
+             {vision}"
+        ),
         "bench",
     )
     .unwrap();
@@ -166,10 +180,15 @@ fn capture_to_command_median(c: &mut Criterion) -> f64 {
         samples.push(dt.as_secs_f64() * 1e6);
         dt
     };
-    c.bench_function("capture_to_command_256", |b| {
+    c.bench_function(name, |b| {
         b.iter_custom(|iters| (0..iters).map(|_| one(&mut samples)).sum())
     });
-    report("capture_to_command_256", samples)
+    println!(
+        "{name}: {} of {} frames warm-started",
+        step.warm_starts(),
+        step.processed()
+    );
+    report(name, samples)
 }
 
 /// What authentication adds to each camera frame on the daemon's side: opening the sealed
