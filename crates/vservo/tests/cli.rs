@@ -203,9 +203,12 @@ fn bench_json_reports_the_three_stages() {
         v["register_us"].as_f64().unwrap(),
     );
     assert!(fft > 0.0 && poc > fft && reg > poc, "{v}");
-    // Tracking skips Steps 1-3: cheaper than the registration, dearer than a translation.
+    // From a prior: a Step 4 and a refinement at least, more than a translation. (Whether it
+    // is cheaper than the registration depends on the pair: at 64² the benchmark pair does
+    // not register confidently, so the prior's attempt is followed by the full registration;
+    // criterion's `register_near_256` measures the tracking case.)
     let near = v["register_near_us"].as_f64().unwrap();
-    assert!(near > poc && near < reg, "{v}");
+    assert!(near > poc, "{v}");
     // The real-input transform registration runs: about half the complex one, below a POC.
     let real_fft = v["real_fft_us"].as_f64().unwrap();
     assert!(real_fft > 0.0 && real_fft < poc, "{v}");
