@@ -27,7 +27,7 @@ pub struct FrameCounts {
     /// latency path, costing about one registration).
     pub late_key_sets: u64,
     /// Frames measured from a warm start (`vision.warm-start`: rotation and scale from the
-    /// previous frame's tracking error, the full registration skipped).
+    /// previous frame's tracking error, Algorithm 1's Steps 1-3 skipped).
     pub warm_starts: u64,
 }
 
@@ -167,7 +167,7 @@ pub struct Summary {
     /// latency path, costing about one registration).
     pub late_key_sets: u64,
     /// Frames measured from a warm start (`vision.warm-start`: rotation and scale from the
-    /// previous frame's tracking error, the full registration skipped).
+    /// previous frame's tracking error, Algorithm 1's Steps 1-3 skipped).
     pub warm_starts: u64,
     /// Commands and stops handed to the link.
     pub commands: u64,

@@ -43,7 +43,8 @@
 //! 1/κ of Algorithm 1 Step 4 in place of the log-polar estimate of Steps 1-3, and Step 4's
 //! translation POC and the refinement run as ever. A result below the confidence threshold is
 //! registered again from scratch, so a wrong prior (a jump, a relay far off) costs time, not
-//! a measurement. The prior lapses after a confident-less frame or a gap of 0.5 s.
+//! a measurement. The prior lapses after a frame below the threshold and after a gap of 0.5 s
+//! between captures.
 //!
 //! Nothing here allocates per frame ([`VisionStep::process`]).
 //!
@@ -544,7 +545,7 @@ impl VisionStep {
         let samples = self.reference.samples();
         let at_capture = self.reference.evaluate(t_s).xi;
         // The prior of a warm start: the last tracking error carried to this capture's ξ_ref,
-        // unless it is older than the staleness a measurement may have.
+        // unless its capture is more than WARM_START_MAX_GAP_US before this one.
         let predicted = self
             .tracking
             .filter(|&(_, us)| {

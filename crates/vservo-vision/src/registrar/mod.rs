@@ -497,8 +497,9 @@ impl Registrar {
     /// When that result's confidence is below [`Config::candidate_confidence`] (the prior was
     /// wrong, the view changed), the frame is registered from scratch by
     /// [`Registrar::register`] and the more trustworthy of the two results is returned: a
-    /// prior can save time, never cost a registration. A prior that is not finite or whose
-    /// 1/κ lies outside `[1/4, 4]` goes straight to [`Registrar::register`]. Allocates nothing.
+    /// wrong prior costs the attempt's time, never the measurement. A prior that is not
+    /// finite or whose 1/κ lies outside `[1/4, 4]` goes straight to [`Registrar::register`].
+    /// Allocates nothing.
     ///
     /// # Errors
     /// As [`Registrar::register`].
