@@ -31,6 +31,18 @@ fn config(extra: &str) -> Config {
     .unwrap()
 }
 
+/// Camera frame `i` (one every `PERIOD_S`) of the camera at `p`.
+fn capture(i: u64, renderer: &mut sim_robot::render::Renderer, p: &vservo_control::Pose) -> Frame {
+    Frame {
+        seq: i,
+        capture_us: 1_000_000_000 + (i as f64 * PERIOD_S * 1e6) as u64,
+        arrival_us: 0,
+        width: SIZE,
+        height: SIZE,
+        pixels: view(renderer, p, SIZE),
+    }
+}
+
 /// A deterministic jitter in [-1, 1].
 fn jitter(i: u64) -> f64 {
     let x = (i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11) as f64 / (1u64 << 53) as f64;
@@ -52,22 +64,13 @@ fn the_next_captures_reference_frames_are_ready_before_it_arrives() {
     // jitter (±15 ms): a preparation that guessed one frame would set about half the keys late.
     // First 8 captures with the reference clock paused (same reference time, the daemon's
     // time running on), then following the reference.
-    let base_us = 1_000_000_000u64;
     let captures: Vec<(f64, Frame)> = (0..120u64)
         .map(|i| {
             let running = i.saturating_sub(8) as f64;
             let t = 2.0 + PERIOD_S / 2.0 + running * PERIOD_S + 0.015 * jitter(i);
             let mut p = pose(t);
             p.0[0] += 0.0005;
-            let frame = Frame {
-                seq: i,
-                capture_us: base_us + (i as f64 * PERIOD_S * 1e6) as u64,
-                arrival_us: 0,
-                width: SIZE,
-                height: SIZE,
-                pixels: view(&mut renderer, &p, SIZE),
-            };
-            (t, frame)
+            (t, capture(i, &mut renderer, &p))
         })
         .collect();
     let mut results = Vec::with_capacity(captures.len());
@@ -224,15 +227,7 @@ fn warm_started_frames_measure_what_full_registrations_measure_and_a_jump_falls_
     let captures: Vec<(f64, Frame)> = (0..28u64)
         .map(|i| {
             let (t, p) = truth(i);
-            let frame = Frame {
-                seq: i,
-                capture_us: 1_000_000_000 + (i as f64 * PERIOD_S * 1e6) as u64,
-                arrival_us: 0,
-                width: SIZE,
-                height: SIZE,
-                pixels: view(&mut renderer, &p, SIZE),
-            };
-            (t, frame)
+            (t, capture(i, &mut renderer, &p))
         })
         .collect();
     let measure = |extra: &str| {
