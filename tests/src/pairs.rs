@@ -159,6 +159,19 @@ pub fn score(p: &Pair, m: &Registration) -> Scored {
 
 /// Registers every pair with a registrar made by `config` for the pair's size.
 pub fn run(pairs: &[Pair], config: impl Fn(usize, usize) -> Config) -> Vec<Scored> {
+    run_with(pairs, config, |r, p, cur| {
+        score(p, &r.register(cur).expect("register"))
+    })
+}
+
+/// For every pair: a registrar made by `config` for the pair's size (planned again only when
+/// the size changes), keyed with the pair's key, and `f` given it, the pair and its current
+/// image.
+pub fn run_with<T>(
+    pairs: &[Pair],
+    config: impl Fn(usize, usize) -> Config,
+    mut f: impl FnMut(&mut Registrar, &Pair, &ImageView<'_>) -> T,
+) -> Vec<T> {
     let mut reg: Option<Registrar> = None;
     pairs
         .iter()
@@ -172,10 +185,32 @@ pub fn run(pairs: &[Pair], config: impl Fn(usize, usize) -> Config) -> Vec<Score
             let r = reg.as_mut().expect("planned above");
             r.set_key(&ImageView::new(p.w, p.h, &p.key).expect("view"))
                 .expect("key");
-            let m = r
-                .register(&ImageView::new(p.w, p.h, &p.cur).expect("view"))
-                .expect("register");
-            score(p, &m)
+            f(r, p, &ImageView::new(p.w, p.h, &p.cur).expect("view"))
+        })
+        .collect()
+}
+
+/// Keys and currents of pairs over different photographs, truth kept from the key's pair
+/// (group `mismatched`): every fourth key with the current image of a pair over another
+/// photograph. Every one must fail and be flagged.
+#[must_use]
+pub fn mismatched(pairs: &[Pair]) -> Vec<Pair> {
+    let n = pairs.len();
+    (0..n)
+        .step_by(4)
+        .filter_map(|i| {
+            let a = &pairs[i];
+            let b = (1..n)
+                .map(|k| &pairs[(i + k * 7) % n])
+                .find(|b| b.texture != a.texture)?;
+            Some(Pair {
+                id: format!("{}x{}", a.id, b.id),
+                group: "mismatched".to_owned(),
+                cur: b.cur.clone(),
+                key: a.key.clone(),
+                texture: a.texture.clone(),
+                ..*a
+            })
         })
         .collect()
 }

@@ -10,7 +10,7 @@
 //! tilt, defocus and an occluder, that the block correlation cannot tell from a success); it is
 //! held to the floor [`TRUSTED_FAILURES_FLOOR`].
 
-use vservo_testkit::pairs::{self as banks, Pair, Scored};
+use vservo_testkit::pairs::{self as banks, Scored};
 use vservo_vision::{CONFIDENCE_THRESHOLD, Config};
 
 /// Realism-bank failures scoring at or above the threshold, at most (issue 14's target: 0).
@@ -50,28 +50,6 @@ fn rule(name: &str, scored: &[Scored]) -> (f64, f64, f64) {
     (lowest_ok, highest_fail, above)
 }
 
-/// Keys and currents of pairs over different photographs, truth kept from the key's pair.
-fn mismatched(pairs: &[Pair]) -> Vec<Pair> {
-    let n = pairs.len();
-    (0..n)
-        .step_by(4)
-        .filter_map(|i| {
-            let a = &pairs[i];
-            let b = (1..n)
-                .map(|k| &pairs[(i + k * 7) % n])
-                .find(|b| b.texture != a.texture)?;
-            Some(Pair {
-                id: format!("{}x{}", a.id, b.id),
-                group: "mismatched".to_owned(),
-                cur: b.cur.clone(),
-                key: a.key.clone(),
-                texture: a.texture.clone(),
-                ..*a
-            })
-        })
-        .collect()
-}
-
 #[test]
 fn confidence_separates_failures_from_successes_floor() {
     let clean = banks::load(&vservo_testkit::bank());
@@ -90,7 +68,7 @@ fn confidence_separates_failures_from_successes_floor() {
     match banks::realism_bank() {
         Some(dir) => {
             let mut pairs = banks::load(&dir);
-            let extra = mismatched(&pairs);
+            let extra = banks::mismatched(&pairs);
             assert!(!extra.is_empty(), "no mismatched pairs could be made");
             pairs.extend(extra);
             let scored = banks::run(&pairs, Config::new);

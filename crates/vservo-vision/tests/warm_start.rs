@@ -13,7 +13,7 @@
 //! at or above the threshold (issue 14's target 0), the median no worse than `register`'s.
 
 use vservo_testkit::pairs::{self as banks, Pair, Scored};
-use vservo_vision::{CONFIDENCE_THRESHOLD, Config, Feature, ImageView, Registrar};
+use vservo_vision::{CONFIDENCE_THRESHOLD, Config, Feature};
 
 /// Failures of `register_near` scoring at or above the threshold, at most (r121, r125).
 const TRUSTED_FAILURES_FLOOR: usize = 2;
@@ -32,25 +32,11 @@ fn prior(p: &Pair) -> Feature {
 
 /// Scores `register` and `register_near` (from [`prior`]) on every pair.
 fn both(pairs: &[Pair]) -> Vec<(Scored, Scored)> {
-    let mut reg: Option<Registrar> = None;
-    pairs
-        .iter()
-        .map(|p| {
-            if reg
-                .as_ref()
-                .is_none_or(|r| r.config().width != p.w || r.config().height != p.h)
-            {
-                reg = Some(Registrar::new(Config::new(p.w, p.h)).expect("plan"));
-            }
-            let r = reg.as_mut().expect("planned above");
-            r.set_key(&ImageView::new(p.w, p.h, &p.key).expect("view"))
-                .expect("key");
-            let cur = ImageView::new(p.w, p.h, &p.cur).expect("view");
-            let full = r.register(&cur).expect("register");
-            let near = r.register_near(&cur, &prior(p)).expect("register_near");
-            (banks::score(p, &full), banks::score(p, &near))
-        })
-        .collect()
+    banks::run_with(pairs, Config::new, |r, p, cur| {
+        let full = r.register(cur).expect("register");
+        let near = r.register_near(cur, &prior(p)).expect("register_near");
+        (banks::score(p, &full), banks::score(p, &near))
+    })
 }
 
 #[test]
@@ -59,26 +45,8 @@ fn register_near_is_as_good_as_register_and_a_prior_never_makes_a_mismatch_trust
         return;
     };
     let mut pairs = banks::load(&dir);
-    let n = pairs.len();
-    // Mismatched pairs as in tests/confidence.rs: every fourth key with a current image of
-    // another photograph, the prior from the key pair's truth.
-    let mismatched: Vec<Pair> = (0..n)
-        .step_by(4)
-        .filter_map(|i| {
-            let a = &pairs[i];
-            let b = (1..n)
-                .map(|k| &pairs[(i + k * 7) % n])
-                .find(|b| b.texture != a.texture)?;
-            Some(Pair {
-                id: format!("{}x{}", a.id, b.id),
-                group: "mismatched".to_owned(),
-                cur: b.cur.clone(),
-                key: a.key.clone(),
-                texture: a.texture.clone(),
-                ..*a
-            })
-        })
-        .collect();
+    // Mismatched pairs as in tests/confidence.rs, the prior from the key pair's truth.
+    let mismatched = banks::mismatched(&pairs);
     assert!(!mismatched.is_empty(), "no mismatched pairs could be made");
     pairs.extend(mismatched);
     let scored = both(&pairs);
