@@ -97,6 +97,31 @@ impl RealFft2 {
                 .process_with_scratch(row_in, row_out, &mut self.scratch);
         }
     }
+
+    /// The rows `y0, y0 + 1, …` (modulo `h`) of the inverse transform, as many as `out` holds
+    /// (`out.len()` a multiple of `w`, at most `h` rows), unnormalised as [`RealFft2::inverse`]:
+    /// the column transforms in full, then the row transforms of the asked rows only. `spec` is
+    /// used as scratch and left as garbage.
+    pub(crate) fn inverse_rows(&mut self, spec: &mut [Complex32], y0: usize, out: &mut [f32]) {
+        let (w, h, wc) = (self.w, self.h, self.wc);
+        debug_assert_eq!(spec.len(), wc * h);
+        debug_assert!(out.len().is_multiple_of(w) && out.len() / w <= h);
+        self.col_inv.process_with_scratch(spec, &mut self.scratch);
+        let row = &mut self.rows[..wc];
+        for (k, row_out) in out.chunks_exact_mut(w).enumerate() {
+            let y = (y0 + k) % h;
+            for (kx, v) in row.iter_mut().enumerate() {
+                *v = spec[kx * h + y];
+            }
+            row[0].im = 0.0;
+            if w.is_multiple_of(2) {
+                row[wc - 1].im = 0.0;
+            }
+            let _ = self
+                .c2r
+                .process_with_scratch(row, row_out, &mut self.scratch);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -119,7 +144,7 @@ mod tests {
     }
 
     #[test]
-    fn forward_matches_naive_dft_and_inverse_round_trips() {
+    fn forward_matches_naive_dft_and_inverse_round_trips_and_inverse_rows_are_its_rows() {
         for &(w, h) in &[(8usize, 6usize), (7, 9), (32, 33)] {
             let img: Vec<f32> = (0..w * h)
                 .map(|i| ((i * 7919) % 251) as f32 / 17.0)
@@ -143,9 +168,17 @@ mod tests {
                 }
             }
             let mut out = vec![0.0; w * h];
+            let mut spec2 = spec.clone();
             fft.inverse(&mut spec, &mut out);
             for (a, b) in out.iter().zip(&img) {
                 assert!((a / (w * h) as f32 - b).abs() < 1e-3);
+            }
+            // Three rows from the last one on, wrapping: the same rows as the whole inverse.
+            let mut band = vec![0.0; 3 * w];
+            fft.inverse_rows(&mut spec2, h - 1, &mut band);
+            for (k, row) in band.chunks_exact(w).enumerate() {
+                let y = (h - 1 + k) % h;
+                assert_eq!(row, &out[y * w..(y + 1) * w], "{w}x{h} row {y}");
             }
         }
     }

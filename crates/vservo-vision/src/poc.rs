@@ -251,9 +251,33 @@ pub(crate) fn find_peaks(r: &[f32], w: usize, h: usize, out: &mut [Peak]) {
 fn peak_at(r: &[f32], w: usize, h: usize, best: usize) -> Peak {
     let (x0, y0) = (best % w, best / w);
     let at = |x: usize, y: usize| f64::from(r[y * w + x]);
-    let c = at(x0, y0);
-    let (fx, ax) = fit3(at((x0 + w - 1) % w, y0), c, at((x0 + 1) % w, y0));
-    let (fy, ay) = fit3(at(x0, (y0 + h - 1) % h), c, at(x0, (y0 + 1) % h));
+    let row = [at((x0 + w - 1) % w, y0), at(x0, y0), at((x0 + 1) % w, y0)];
+    let col = [at(x0, (y0 + h - 1) % h), at(x0, (y0 + 1) % h)];
+    fitted(row, col, (x0, y0), (w, h))
+}
+
+/// The peak of a periodic `w x h` POC surface of which only the rows `y0, y0 + 1, …` (modulo
+/// `h`) are given in `band` (`rows x w`, `rows ≥ 3`, from [`crate::fft2::RealFft2::inverse_rows`]):
+/// the integer maximum over the band's inner rows (each has both neighbours), refined as in
+/// [`find_peak`]. Where the maximum lies in the band, the same peak as [`find_peak`] of the
+/// whole surface.
+pub(crate) fn find_peak_in_band(band: &[f32], w: usize, h: usize, y0: usize) -> Peak {
+    let rows = band.len() / w;
+    debug_assert!(rows >= 3 && rows <= h && band.len() == rows * w);
+    let k = w + argmax(&band[w..(rows - 1) * w]);
+    let (x0, r0) = (k % w, k / w);
+    let at = |x: usize, r: usize| f64::from(band[r * w + x]);
+    let row = [at((x0 + w - 1) % w, r0), at(x0, r0), at((x0 + 1) % w, r0)];
+    let col = [at(x0, r0 - 1), at(x0, r0 + 1)];
+    fitted(row, col, (x0, (y0 + r0) % h), (w, h))
+}
+
+/// The sub-pixel peak at integer maximum `(x0, y0)` of a periodic `w x h` surface from its
+/// row `[left, centre, right]` and column neighbours `[above, below]`.
+fn fitted(row: [f64; 3], col: [f64; 2], (x0, y0): (usize, usize), (w, h): (usize, usize)) -> Peak {
+    let c = row[1];
+    let (fx, ax) = fit3(row[0], c, row[2]);
+    let (fy, ay) = fit3(col[0], c, col[1]);
     let signed = |i: usize, n: usize, f: f64| {
         let i = i as f64 + f;
         if i > n as f64 / 2.0 { i - n as f64 } else { i }
@@ -337,6 +361,40 @@ mod tests {
         assert_eq!(at(&out[0]), (3, 2));
         assert_eq!(at(&out[1]), (-4, -2));
         assert_eq!(at(&out[2]), (-1, -3));
+    }
+
+    #[test]
+    fn a_band_of_rows_gives_the_peak_of_the_whole_surface() {
+        let (w, h) = (16usize, 12usize);
+        // A Gaussian peak near the wrap of the rows (y ≈ 11.3 ≡ −0.7) over a lower bump.
+        let r: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                let dy = (y - 11.3 + 6.0).rem_euclid(12.0) - 6.0;
+                let g = (-((x - 4.4).powi(2) + dy * dy) / 2.0).exp();
+                let bump = 0.3 * (-((x - 12.0).powi(2) + (y - 5.0).powi(2)) / 2.0).exp();
+                (g + bump) as f32
+            })
+            .collect();
+        let whole = find_peak(&r, w, h);
+        // Five rows from y = 9 on, wrapping: 9, 10, 11, 0, 1.
+        let band: Vec<f32> = (0..5)
+            .flat_map(|k| r[((9 + k) % h) * w..((9 + k) % h + 1) * w].to_vec())
+            .collect();
+        assert_eq!(find_peak_in_band(&band, w, h, 9), whole);
+        assert!(
+            (whole.dx - 4.4).abs() < 1e-3 && (whole.dy + 0.7).abs() < 1e-3,
+            "{whole:?}"
+        );
+        // A band away from the peak gives the best of its own rows, the bump (x = 12 ≡ −4).
+        let band: Vec<f32> = (0..3)
+            .flat_map(|k| r[(4 + k) * w..(5 + k) * w].to_vec())
+            .collect();
+        let p = find_peak_in_band(&band, w, h, 4);
+        assert!(
+            (p.dx + 4.0).abs() < 0.5 && (p.dy - 5.0).abs() < 0.5,
+            "{p:?}"
+        );
     }
 
     #[test]
