@@ -72,7 +72,20 @@ fn total(a: &[f32]) -> f64 {
     s.iter().map(|&v| f64::from(v)).sum::<f64>() + tail
 }
 
-/// Pixels per block of [`dot`] and [`total`].
+/// `(Σ a·b, Σ b)` over the pixels where `keep`, at most [`BLOCK`] of them: the kept window
+/// (a product with 0 or 1; SSE2 has no blend, and a select of bools stays scalar) formed in a
+/// loop of its own, then [`dot`] and [`total`] (issue 16: summed pixel by pixel in f64 behind a
+/// branch, the masked window was ~6 % of a tracking registration).
+fn masked_dot(a: &[f32], b: &[f32], keep: &[bool]) -> (f64, f64) {
+    let mut kept = [0.0f32; BLOCK];
+    let kept = &mut kept[..b.len().min(BLOCK)];
+    for ((o, &y), &k) in kept.iter_mut().zip(b).zip(keep) {
+        *o = y * f32::from(u8::from(k));
+    }
+    (dot(a, kept), total(kept))
+}
+
+/// Pixels per block of [`dot`], [`total`] and [`masked_dot`].
 const BLOCK: usize = 1024;
 
 /// `out = (img − m)·window` where `m` is the window-weighted mean over the valid pixels
@@ -87,11 +100,14 @@ pub(super) fn window_into(img: &[f32], mask: Option<&[bool]>, window: &[f32], ou
             }
         }
         Some(m) => {
-            for ((&v, &wt), &ok) in img.iter().zip(window).zip(m) {
-                if ok {
-                    s += f64::from(v * wt);
-                    sw += f64::from(wt);
-                }
+            for ((a, b), k) in img
+                .chunks(BLOCK)
+                .zip(window.chunks(BLOCK))
+                .zip(m.chunks(BLOCK))
+            {
+                let (ds, dw) = masked_dot(a, b, k);
+                s += ds;
+                sw += dw;
             }
         }
     }
@@ -103,8 +119,9 @@ pub(super) fn window_into(img: &[f32], mask: Option<&[bool]>, window: &[f32], ou
             }
         }
         Some(m) => {
+            // As in `masked_dot`, a product with 0 or 1 (the image and window are finite).
             for (((o, &v), &wt), &ok) in out.iter_mut().zip(img).zip(window).zip(m) {
-                *o = if ok { (v - mean) * wt } else { 0.0 };
+                *o = (v - mean) * (wt * f32::from(u8::from(ok)));
             }
         }
     }
@@ -192,5 +209,26 @@ mod tests {
         some[mid] = false;
         window_into(&img, Some(&some), &formed, &mut c);
         assert!(c[mid] == 0.0 && a[mid] != 0.0);
+        // Half the pixels masked (more than a block, and a tail): the mean is the valid
+        // pixels' window-weighted mean, summed directly in f64.
+        let half: Vec<bool> = (0..w * h).map(|i| (i / 3) % 2 == 0 && i < 700).collect();
+        let (s, sw) = img
+            .iter()
+            .zip(&formed)
+            .zip(&half)
+            .filter(|(_, k)| **k)
+            .fold((0.0f64, 0.0f64), |(s, sw), ((&v, &wt), _)| {
+                (s + f64::from(v) * f64::from(wt), sw + f64::from(wt))
+            });
+        let mean = (s / sw) as f32;
+        window_into(&img, Some(&half), &formed, &mut c);
+        for (i, &got) in c.iter().enumerate() {
+            let want = if half[i] {
+                (img[i] - mean) * formed[i]
+            } else {
+                0.0
+            };
+            assert!((got - want).abs() < 1e-3, "pixel {i}: {got} vs {want}");
+        }
     }
 }
