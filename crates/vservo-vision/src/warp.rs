@@ -160,22 +160,43 @@ mod tests {
             assert!((bicubic(&img, w, h, x, y).unwrap_or(f32::NAN) - exact).abs() < 1e-4);
         }
         assert!(bilinear(&img, w, h, -0.1, 1.0).is_none());
-        // The warp agrees with the per-pixel sampler, inside and out.
-        let (b, c) = (Complex64::from_polar(0.93, 0.4), Complex64::new(0.7, -1.3));
-        let (mut out, mut inside) = (vec![9.0f32; w * h], vec![false; w * h]);
-        warp_bilinear(&img, w, h, b, c, &mut out, &mut inside);
-        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-        for y in 0..h {
-            for x in 0..w {
-                let p = b * Complex64::new(x as f64 - cx, y as f64 - cy) + c;
-                let want = bilinear(&img, w, h, p.re + cx, p.im + cy);
-                let i = y * w + x;
-                assert_eq!(inside[i], want.is_some(), "inside at {x},{y}");
-                assert!(
-                    (out[i] - want.unwrap_or(0.0)).abs() < 1e-3,
-                    "value at {x},{y}"
-                );
+        // The warp agrees with the per-pixel sampler, inside and out: on the small image, and
+        // on a larger one turned by nearly 90° (an output row reads down the source).
+        let (w2, h2) = (70usize, 45usize);
+        let img2: Vec<f32> = (0..w2 * h2).map(|i| ((i * 7919) % 251) as f32).collect();
+        let cases = [
+            (
+                &img,
+                w,
+                h,
+                Complex64::from_polar(0.93, 0.4),
+                Complex64::new(0.7, -1.3),
+            ),
+            (
+                &img2,
+                w2,
+                h2,
+                Complex64::from_polar(1.07, 1.5),
+                Complex64::new(-3.2, 2.9),
+            ),
+        ];
+        for (img, w, h, b, c) in cases {
+            let (mut out, mut inside) = (vec![9.0f32; w * h], vec![false; w * h]);
+            warp_bilinear(img, w, h, b, c, &mut out, &mut inside);
+            let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+            for y in 0..h {
+                for x in 0..w {
+                    let p = b * Complex64::new(x as f64 - cx, y as f64 - cy) + c;
+                    let want = bilinear(img, w, h, p.re + cx, p.im + cy);
+                    let i = y * w + x;
+                    assert_eq!(inside[i], want.is_some(), "{w}x{h}: inside at {x},{y}");
+                    assert!(
+                        (out[i] - want.unwrap_or(0.0)).abs() < 1e-3,
+                        "{w}x{h}: value at {x},{y}"
+                    );
+                }
             }
+            assert!(inside.iter().filter(|&&v| v).count() > w * h / 2);
         }
         assert!(bicubic(&img, w, h, 0.5, 1.0).is_none());
         assert!(bicubic(&img, w, h, 2.0, f64::NAN).is_none());
