@@ -128,6 +128,10 @@ pub(crate) fn refine_homography(
                 ny += hm[3] * st;
                 nz += hm[6] * st;
                 let i = y * w + x;
+                let g = &level.sd[i];
+                if g[2] * g[2] + g[3] * g[3] < level.min_energy {
+                    continue;
+                }
                 total += 1;
                 if !level.usable[i] || az <= 1e-6 {
                     continue;

@@ -64,6 +64,11 @@ pub(crate) struct KeyLevel {
     pub(crate) sd: Vec<[f32; 4]>,
     /// Pixels the caller did not mask.
     pub(crate) usable: Vec<bool>,
+    /// The refinement samples only key pixels whose squared gradient `gx² + gy²` reaches this
+    /// (0: all; see [`KeyLevel::keep_strongest`]).
+    pub(crate) min_energy: f32,
+    /// Scratch of [`KeyLevel::keep_strongest`] (a grid's worth, allocated once).
+    energy: Vec<f32>,
 }
 
 impl KeyLevel {
@@ -75,6 +80,8 @@ impl KeyLevel {
             rkey: vec![0.0; w * h],
             sd: vec![[0.0; 4]; w * h],
             usable: vec![true; w * h],
+            min_energy: 0.0,
+            energy: Vec::with_capacity(w * h),
         }
     }
 
@@ -97,8 +104,44 @@ impl KeyLevel {
                 self.sd[i] = [gx * uu + gy * vv, -gx * vv + gy * uu, gx, gy];
             }
         }
+        self.min_energy = 0.0;
+    }
+
+    /// Sets [`KeyLevel::min_energy`] so that the `fraction` of the refinement's grid (every
+    /// `stride`-th pixel from `margin` in) with the strongest gradient is sampled, but never
+    /// fewer than [`MIN_STRONG_SAMPLES`]: the quantile of `gx² + gy²` over the grid. Call after
+    /// [`KeyLevel::compute_gradients`]; allocates nothing.
+    pub(crate) fn keep_strongest(&mut self, fraction: f64, stride: usize, margin: usize) {
+        let (w, h) = (self.w, self.h);
+        let m = margin.clamp(1, w.min(h) / 4);
+        self.energy.clear();
+        for y in (m..h - m).step_by(stride.max(1)) {
+            let row = &self.sd[y * w..(y + 1) * w];
+            self.energy.extend(
+                row[m..w - m]
+                    .iter()
+                    .step_by(stride.max(1))
+                    .map(|s| s[2] * s[2] + s[3] * s[3]),
+            );
+        }
+        let n = self.energy.len();
+        let keep = ((fraction * n as f64) as usize).max(n.min(MIN_STRONG_SAMPLES));
+        self.min_energy = if keep >= n {
+            0.0
+        } else {
+            *self
+                .energy
+                .select_nth_unstable_by(n - keep, f32::total_cmp)
+                .1
+        };
     }
 }
+
+/// The fewest grid pixels [`KeyLevel::keep_strongest`] keeps (all of a smaller grid): the
+/// estimate's scatter grows as one over the square root of the samples, and with half of a
+/// 128² view's grid (about 700) the scale and angle of clean rendered pairs missed the
+/// registration tests' 2·10⁻⁴ and 0.02° (session 11); 256² keeps half of its ~6400.
+pub(crate) const MIN_STRONG_SAMPLES: usize = 2048;
 
 /// How residuals are weighted.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -197,6 +240,7 @@ pub(crate) fn quality(
         warp,
         stride,
         (0, 0),
+        0.0,
         &mut scratch.samples,
     );
     let (w, h) = (level.w, level.h);
@@ -245,7 +289,12 @@ pub(crate) fn quality(
     }
 }
 
-/// Samples the current image at the warped key pixels; returns the number of sampled key pixels.
+/// Samples the current image at the warped key pixels whose squared gradient reaches
+/// `min_energy`; returns the number of such key pixels, sampled or not (outside the overlap).
+#[allow(
+    clippy::too_many_arguments,
+    reason = "internal; all plain numbers of one call"
+)]
 fn sample(
     level: &KeyLevel,
     cur: &[f32],
@@ -253,6 +302,7 @@ fn sample(
     warp: Warp,
     stride: usize,
     margin: (usize, usize),
+    min_energy: f32,
     out: &mut Vec<Sample>,
 ) -> usize {
     let (w, h) = (level.w, level.h);
@@ -273,6 +323,10 @@ fn sample(
             let (qx, qy) = (px, py);
             px += sx;
             py += sy;
+            let g = &level.sd[i];
+            if g[2] * g[2] + g[3] * g[3] < min_energy {
+                continue;
+            }
             total += 1;
             if !level.usable[i] || qx < lo || qy < lo || qx > hi_x || qy > hi_y {
                 continue;
@@ -379,6 +433,7 @@ pub(crate) fn refine(
             warp,
             stride,
             p.margin,
+            level.min_energy,
             &mut scratch.samples,
         );
         let n = scratch.samples.len();
@@ -643,6 +698,41 @@ mod tests {
             assert!((a - b).abs() < 1e-12, "{x4:?}");
         }
         assert!(solve::<6, 6>(&[[0.0; 6]; 6], &[1.0; 6]).is_none());
+    }
+
+    #[test]
+    fn keep_strongest_keeps_the_asked_share_of_the_grid_and_never_too_few() {
+        let strong_share = |n: usize, fraction: f64| {
+            let mut level = KeyLevel::new(n, n);
+            for (i, v) in level.rkey.iter_mut().enumerate() {
+                *v = ((i * 7919) % 251) as f32 * ((i % n) as f32 / n as f32);
+            }
+            level.compute_gradients();
+            level.keep_strongest(fraction, 3, 8);
+            let grid: Vec<f32> = (8..n - 8)
+                .step_by(3)
+                .flat_map(|y| (8..n - 8).step_by(3).map(move |x| y * n + x))
+                .map(|i| level.sd[i][2].powi(2) + level.sd[i][3].powi(2))
+                .collect();
+            let kept = grid.iter().filter(|&&e| e >= level.min_energy).count();
+            (kept, grid.len(), level.min_energy)
+        };
+        // 256²: 80² grid pixels, half kept (ties aside).
+        let (kept, n, min) = strong_share(256, 0.5);
+        assert!(min > 0.0 && kept.abs_diff(n / 2) <= 2, "{kept} of {n}");
+        // The whole grid, and a grid below the floor, are used whole.
+        assert_eq!(strong_share(256, 1.0).2, 0.0);
+        let (kept, n, min) = strong_share(128, 0.5);
+        assert!(
+            n < MIN_STRONG_SAMPLES && kept == n && min == 0.0,
+            "{kept} of {n}"
+        );
+        // Between: the floor.
+        let (kept, n, _) = strong_share(256, 0.2);
+        assert!(
+            n > MIN_STRONG_SAMPLES && kept.abs_diff(MIN_STRONG_SAMPLES) <= 2,
+            "{kept}"
+        );
     }
 
     #[test]

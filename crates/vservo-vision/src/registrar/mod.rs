@@ -259,6 +259,10 @@ impl Registrar {
         if cfg.refine_stride == 0 {
             return bad("refine_stride", 0.0);
         }
+        let gf = cfg.refine_gradient_fraction;
+        if !(gf > 0.0 && gf <= 1.0) {
+            return bad("refine_gradient_fraction", gf);
+        }
         if cfg.refine_tolerance_px.is_nan() || cfg.refine_tolerance_px < 0.0 {
             return bad("refine_tolerance_px", cfg.refine_tolerance_px);
         }
@@ -419,6 +423,11 @@ impl Registrar {
         coarse.rkey.copy_from_slice(&coarse.key);
         full.compute_gradients();
         coarse.compute_gradients();
+        full.keep_strongest(
+            self.cfg.refine_gradient_fraction,
+            self.cfg.refine_stride,
+            sigma.ceil() as usize,
+        );
     }
 
     /// Whether a key image has been set.
