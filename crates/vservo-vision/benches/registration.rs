@@ -1,7 +1,7 @@
 //! Speed of the registration stages on 256x256 images, in one run (issue 3): a bare complex
 //! f32 2-D FFT with rustfft (the yardstick), translation-only POC, the full registration
 //! against a precomputed key, and the registration from a nearby prior (tracking), each also
-//! with the refinement over its whole sample grid.
+//! with the refinement on the strongest half of its sample grid.
 
 #![allow(
     missing_docs,
@@ -52,21 +52,19 @@ fn stages(c: &mut Criterion) {
                 .expect("register_near")
         })
     });
-    // The refinement over its whole sample grid (Config::refine_gradient_fraction = 1), as
-    // before session 11: what sampling the strongest half saves, in the same run.
+    // The refinement on the strongest half of its sample grid
+    // (Config::refine_gradient_fraction = 0.5), against the default whole grid in the same run.
     let mut cfg = Config::new(N, N);
-    cfg.refine_gradient_fraction = 1.0;
-    let mut whole = Registrar::new(cfg).expect("plan");
-    whole
-        .set_key(&ImageView::new(N, N, &key).expect("view"))
+    cfg.refine_gradient_fraction = 0.5;
+    let mut half = Registrar::new(cfg).expect("plan");
+    half.set_key(&ImageView::new(N, N, &key).expect("view"))
         .expect("key");
-    c.bench_function("register_full_256_whole_grid", |b| {
-        b.iter(|| whole.register(black_box(&similar)).expect("register"))
+    c.bench_function("register_full_256_strongest_half", |b| {
+        b.iter(|| half.register(black_box(&similar)).expect("register"))
     });
-    c.bench_function("register_near_256_whole_grid", |b| {
+    c.bench_function("register_near_256_strongest_half", |b| {
         b.iter(|| {
-            whole
-                .register_near(black_box(&similar), black_box(&prior))
+            half.register_near(black_box(&similar), black_box(&prior))
                 .expect("register_near")
         })
     });

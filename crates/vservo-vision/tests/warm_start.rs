@@ -8,12 +8,9 @@
 //! Measured (session 10, full bank): `register` 131, `register_near` 130 of 132. The start
 //! moves the knife-edge pairs of `mixed` either way: r125 0.938 → 1.098 px (past the 1 px bound,
 //! confidence 0.77, a near miss the confidence cannot tell, like r121's), r121 1.936 → 1.740,
-//! r123 0.377 → 0.233, and r097 (tilt) 0.529 → 0.339 px; medians equal (0.0222 px). Session 11
-//! (the fine level on the strongest half of its grid): 131 and 131, r125 0.843 → 0.974 px
-//! (inside the bound by 0.03 px), r121 1.823 → 1.552, medians 0.0214 / 0.0228 px. Held to
-//! session 10's figures, which a CPU's rounding of r125 could bring back: at most one pair
-//! fewer than `register`, at most [`TRUSTED_FAILURES_FLOOR`] failures at or above the
-//! threshold (issue 14's target 0), the median no worse than `register`'s by 0.002 px.
+//! r123 0.377 → 0.233, and r097 (tilt) 0.529 → 0.339 px; medians equal (0.0222 px). Held to
+//! that: at most one pair fewer than `register`, at most [`TRUSTED_FAILURES_FLOOR`] failures
+//! at or above the threshold (issue 14's target 0), the median no worse than `register`'s.
 
 use vservo_testkit::pairs::{self as banks, Pair, Scored};
 use vservo_vision::{CONFIDENCE_THRESHOLD, Config, Feature};

@@ -50,16 +50,20 @@ pub struct Config {
     /// 0.0062 px, both far below 0.03 px; realism bank 130 of 132 either way).
     pub refine_stride: usize,
     /// Of the full-resolution level's sample grid, the fraction whose key gradient is strongest
-    /// is refined (default 0.5, in (0, 1]; 1 uses the whole grid): a pixel's weight in the
-    /// normal equations is its gradient squared, and the weak half carries little of it but
-    /// costs half of each step. At least 2048 grid pixels are kept (all of a smaller grid:
-    /// with half of a 128² view's, clean rendered pairs lost precision in scale and angle).
-    /// Measured (issue 16, session 11, criterion `register_*_256` against `*_whole_grid` in the
-    /// same runs): with 0.5 `register_near` and `register` cost about 0.8 and 0.85 of the
-    /// whole grid's time; clean bank similarity
-    /// |e_xy| 0.0073 / 0.0296 px (whole grid 0.0070 / 0.0296), translation 0.0141 / 0.0310
-    /// (0.0142 / 0.0276); realism bank 131 of 132 either way, from a prior 131 (130). The
-    /// half-resolution level and the confidence use their whole grids.
+    /// is refined (in (0, 1]; default 1, the whole grid): a pixel's weight in the normal
+    /// equations is its gradient squared, and the weak half carries little of it but costs
+    /// half of each step. At least 2048 grid pixels are kept (all of a smaller grid: with half
+    /// of a 128² view's, clean rendered pairs lost precision in scale and angle). Measured
+    /// (issue 16, session 11, criterion `register_*_256` against `*_strongest_half` in the
+    /// same runs): with 0.5 `register_near` and `register` cost about 0.75 and 0.85 of the
+    /// whole grid's time; clean bank similarity |e_xy| 0.0073 / 0.0296 px (whole grid 0.0070
+    /// / 0.0296), translation 0.0141 / 0.0310 (0.0142 / 0.0276); realism bank 131 of 132
+    /// either way, from a prior 131 (130). Not the default: in the closed loop against
+    /// sim-robot (`tests/tests/ur_link.rs`) the vservo link's tracking RMS varied 0.043-0.117
+    /// px over three runs against 0.045-0.054 px with the whole grid. A selection by strength
+    /// alone can leave the strong pixels clustered, which conditions scale and rotation worse
+    /// than the grid (a selection per block would keep the spread; not measured yet). The
+    /// half-resolution level and the confidence always use their whole grids.
     pub refine_gradient_fraction: f64,
     /// Gauss-Newton steps on the half-resolution level before the full one (default 10; 0
     /// skips the coarse level; steps stop early like the full level's). The coarse level widens
@@ -167,7 +171,7 @@ impl Config {
             refine_iterations: 8,
             refine_tolerance_px: 0.01,
             refine_stride: 3,
-            refine_gradient_fraction: 0.5,
+            refine_gradient_fraction: 1.0,
             refine_coarse_iterations: 10,
             robustness: Robustness::Tukey,
             photometric: true,
