@@ -22,19 +22,20 @@ def main() -> int:
     print(json.dumps({"ready": True, "connected": r.isConnected()}), flush=True)
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        print(
-            json.dumps(
-                {
-                    "timestamp": r.getTimestamp(),
-                    "pose": list(r.getActualTCPPose()),
-                    "speed": list(r.getActualTCPSpeed()),
-                    "robot_mode": r.getRobotMode(),
-                    "safety_mode": r.getSafetyMode(),
-                    "runtime_state": r.getRuntimeState(),
-                }
-            ),
-            flush=True,
-        )
+        # Each getter reads the latest packet: one that arrives between two getters would mix
+        # two controller cycles in one sample. Keep a sample only when the timestamp read
+        # after the other fields is the one read before (the packet did not change).
+        stamp = r.getTimestamp()
+        sample = {
+            "timestamp": stamp,
+            "pose": list(r.getActualTCPPose()),
+            "speed": list(r.getActualTCPSpeed()),
+            "robot_mode": r.getRobotMode(),
+            "safety_mode": r.getSafetyMode(),
+            "runtime_state": r.getRuntimeState(),
+        }
+        if r.getTimestamp() == stamp:
+            print(json.dumps(sample), flush=True)
         time.sleep(interval)
     r.disconnect()
     return 0
