@@ -112,6 +112,10 @@ impl KeyLevel {
     /// fewer than [`MIN_STRONG_SAMPLES`]: the quantile of `gx² + gy²` over the grid. Call after
     /// [`KeyLevel::compute_gradients`]; allocates nothing.
     pub(crate) fn keep_strongest(&mut self, fraction: f64, stride: usize, margin: usize) {
+        if fraction >= 1.0 {
+            self.min_energy = 0.0;
+            return;
+        }
         let (w, h) = (self.w, self.h);
         let m = margin.clamp(1, w.min(h) / 4);
         self.energy.clear();
@@ -138,7 +142,7 @@ impl KeyLevel {
 }
 
 /// The fewest grid pixels [`KeyLevel::keep_strongest`] keeps (all of a smaller grid): the
-/// estimate's scatter grows as one over the square root of the samples, and with half of a
+/// estimate's scatter goes as one over the square root of the samples, and with half of a
 /// 128² view's grid (about 700) the scale and angle of clean rendered pairs missed the
 /// registration tests' 2·10⁻⁴ and 0.02° (session 11); 256² keeps half of its ~6400.
 pub(crate) const MIN_STRONG_SAMPLES: usize = 2048;
