@@ -128,8 +128,7 @@ pub(crate) fn refine_homography(
                 ny += hm[3] * st;
                 nz += hm[6] * st;
                 let i = y * w + x;
-                let g = &level.sd[i];
-                if g[2] * g[2] + g[3] * g[3] < level.min_energy {
+                if level.weak(i, level.min_energy) {
                     continue;
                 }
                 total += 1;

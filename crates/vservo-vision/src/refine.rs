@@ -107,6 +107,13 @@ impl KeyLevel {
         self.min_energy = 0.0;
     }
 
+    /// Whether key pixel `i` is left out under the threshold `min_energy` (never when it is 0:
+    /// the default whole grid reads no gradient for it).
+    #[inline]
+    pub(crate) fn weak(&self, i: usize, min_energy: f32) -> bool {
+        min_energy > 0.0 && energy(&self.sd[i]) < min_energy
+    }
+
     /// Sets [`KeyLevel::min_energy`] so that the `fraction` of the refinement's grid (every
     /// `stride`-th pixel from `margin` in) with the strongest gradient is sampled, but never
     /// fewer than [`MIN_STRONG_SAMPLES`]: the quantile of `gx² + gy²` over the grid. Call after
@@ -121,12 +128,8 @@ impl KeyLevel {
         self.energy.clear();
         for y in (m..h - m).step_by(stride.max(1)) {
             let row = &self.sd[y * w..(y + 1) * w];
-            self.energy.extend(
-                row[m..w - m]
-                    .iter()
-                    .step_by(stride.max(1))
-                    .map(|s| s[2] * s[2] + s[3] * s[3]),
-            );
+            self.energy
+                .extend(row[m..w - m].iter().step_by(stride.max(1)).map(energy));
         }
         let n = self.energy.len();
         let keep = ((fraction * n as f64) as usize).max(n.min(MIN_STRONG_SAMPLES));
@@ -139,6 +142,12 @@ impl KeyLevel {
                 .1
         };
     }
+}
+
+/// The squared key gradient `gx² + gy²` of a pixel's steepest-descent entry.
+#[inline]
+fn energy(sd: &[f32; 4]) -> f32 {
+    sd[2] * sd[2] + sd[3] * sd[3]
 }
 
 /// The fewest grid pixels [`KeyLevel::keep_strongest`] keeps (all of a smaller grid): the
@@ -327,8 +336,7 @@ fn sample(
             let (qx, qy) = (px, py);
             px += sx;
             py += sy;
-            let g = &level.sd[i];
-            if g[2] * g[2] + g[3] * g[3] < min_energy {
+            if level.weak(i, min_energy) {
                 continue;
             }
             total += 1;
