@@ -72,16 +72,82 @@ impl HighPass {
         }
     }
 
-    /// `dst = src − G(src)` (see [`HighPass`]); `sigma` ≤ 0 copies. Allocates nothing.
+    /// `dst = G_lowpass(src − G_sigma(src))` (see [`HighPass`]): a band-pass, both blurs
+    /// normalised by the weight of the image inside their window (and under `usable`); a
+    /// width ≤ 0 leaves its blur out (`sigma` ≤ 0 and `lowpass` ≤ 0 copy). Allocates nothing.
+    ///
+    /// Why the low-pass: what is left at the highest frequencies differs most between the two
+    /// images of a real camera (noise, a defocus or motion blur in one of them, JPEG's blocks,
+    /// the interpolation of a rendered or warped view), and it carries little of the texture's
+    /// gradient energy; see [`crate::Config::refine_lowpass_sigma_px`] for what it bought.
     pub(crate) fn apply(
         &mut self,
         src: &[f32],
         usable: Option<&[bool]>,
         dst: &mut [f32],
         sigma: f64,
+        lowpass: f64,
     ) {
+        self.high_pass(src, usable, dst, sigma);
+        if lowpass > 0.0 {
+            self.blur_normalised(usable, dst, lowpass);
+        }
+    }
+
+    /// `dst = G(dst)` normalised as [`HighPass::apply`] says, masked pixels 0.
+    fn blur_normalised(&mut self, usable: Option<&[bool]>, dst: &mut [f32], sigma: f64) {
+        let (w, h) = (self.w, self.h);
+        let (r, alpha) = extended_box_for(sigma);
+        match usable {
+            None => {
+                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                self.profiles(r, alpha);
+                for (y, row) in dst.chunks_exact_mut(w).enumerate() {
+                    let py = self.prof_y[y];
+                    for (d, &px) in row.iter_mut().zip(&self.prof_x) {
+                        *d /= px * py;
+                    }
+                }
+            }
+            Some(m) => {
+                // Masked pixels of `dst` are 0 already (`high_pass`).
+                for (c, &u) in self.den.iter_mut().zip(m) {
+                    *c = if u { 1.0 } else { 0.0 };
+                }
+                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                blur3(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                for ((d, &c), &u) in dst.iter_mut().zip(&self.den).zip(m) {
+                    *d = if u && c > 1e-3 { *d / c } else { 0.0 };
+                }
+            }
+        }
+    }
+
+    /// The weight of the image inside a blur's window, one profile per axis (`prof_x`,
+    /// `prof_y`: the blur is separable and the image a rectangle).
+    fn profiles(&mut self, r: usize, alpha: f32) {
+        let (w, h) = (self.w, self.h);
+        self.prof_x.fill(1.0);
+        self.prof_y.fill(1.0);
+        for _ in 0..3 {
+            self.acc[..w].copy_from_slice(&self.prof_x);
+            line_zero(&self.acc[..w], &mut self.prof_x, r, alpha);
+            self.acc[..h].copy_from_slice(&self.prof_y);
+            line_zero(&self.acc[..h], &mut self.prof_y, r, alpha);
+        }
+    }
+
+    /// `dst = src − G(src)`; `sigma` ≤ 0 copies.
+    fn high_pass(&mut self, src: &[f32], usable: Option<&[bool]>, dst: &mut [f32], sigma: f64) {
         if sigma <= 0.0 {
             dst.copy_from_slice(src);
+            if let Some(m) = usable {
+                for (d, &u) in dst.iter_mut().zip(m) {
+                    if !u {
+                        *d = 0.0;
+                    }
+                }
+            }
             return;
         }
         let (w, h) = (self.w, self.h);
@@ -90,15 +156,7 @@ impl HighPass {
             None => {
                 dst.copy_from_slice(src);
                 blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                // The weight of the image inside the window is separable: one profile per axis.
-                self.prof_x.fill(1.0);
-                self.prof_y.fill(1.0);
-                for _ in 0..3 {
-                    self.acc[..w].copy_from_slice(&self.prof_x);
-                    line_zero(&self.acc[..w], &mut self.prof_x, r, alpha);
-                    self.acc[..h].copy_from_slice(&self.prof_y);
-                    line_zero(&self.acc[..h], &mut self.prof_y, r, alpha);
-                }
+                self.profiles(r, alpha);
                 for (y, (row, srow)) in dst.chunks_exact_mut(w).zip(src.chunks_exact(w)).enumerate()
                 {
                     let py = self.prof_y[y];
@@ -352,7 +410,7 @@ mod tests {
             .collect();
         let mut dst = vec![0.0; w * h];
         let mut hp = HighPass::new(w, h);
-        hp.apply(&src, None, &mut dst, 4.0);
+        hp.apply(&src, None, &mut dst, 4.0, 0.0);
         // Away from the border, the ramp and the mean are gone, the texture stays (a window cut
         // by the border centres its mean inside: a ramp leaves a bias there).
         for y in 16..48 {
@@ -370,11 +428,82 @@ mod tests {
             }
         }
         let mut masked = vec![0.0; w * h];
-        hp.apply(&blocked, Some(&usable), &mut masked, 4.0);
+        hp.apply(&blocked, Some(&usable), &mut masked, 4.0, 0.0);
         for y in 8..24 {
             for x in 8..24 {
                 let d = masked[y * w + x] - texture(x, y);
                 assert!(d.abs() < 2.0, "({x}, {y}): {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_low_pass_removes_the_finest_texture_and_keeps_a_long_wave_up_to_the_border() {
+        let (w, h) = (64, 48);
+        let wave = |x: usize, y: usize| {
+            20.0 * (std::f32::consts::TAU * (x as f32 / 32.0 + y as f32 / 48.0)).sin()
+        };
+        let checker = |x: usize, y: usize| {
+            if (x + y).is_multiple_of(2) {
+                10.0
+            } else {
+                -10.0
+            }
+        };
+        let src: Vec<f32> = (0..w * h)
+            .map(|i| wave(i % w, i / w) + checker(i % w, i / w))
+            .collect();
+        let mut hp = HighPass::new(w, h);
+        let mut dst = vec![0.0; w * h];
+        // The low-pass alone (no high-pass): the checkerboard at the Nyquist frequency is
+        // attenuated to a fraction of its amplitude, the long wave kept, the border too (the
+        // window's weight is normalised there, not filled with zeros).
+        hp.apply(&src, None, &mut dst, 0.0, 1.0);
+        let (mut inner, mut edge) = (0.0f32, 0.0f32);
+        for y in 0..h {
+            for x in 0..w {
+                let d = (dst[y * w + x] - wave(x, y)).abs();
+                if (2..w - 2).contains(&x) && (2..h - 2).contains(&y) {
+                    inner = inner.max(d);
+                } else {
+                    edge = edge.max(d);
+                }
+            }
+        }
+        // Inside: the wave loses 3 % (0.6 of 20), the checkerboard (10) nearly all. At the
+        // border the one-sided window shifts the wave's phase a little, but zeros beyond the
+        // border would halve it (an error of 10 and more).
+        assert!(
+            inner < 1.0,
+            "low-passed minus the wave inside: up to {inner}"
+        );
+        assert!(
+            edge < 5.0,
+            "low-passed minus the wave at the border: up to {edge}"
+        );
+        // Under a mask, masked pixels are 0 and do not leak: a bright block changes nothing
+        // beyond the filter's reach.
+        let usable: Vec<bool> = (0..w * h).map(|i| !(i % w < 8 && i / w < 8)).collect();
+        let blocked: Vec<f32> = src
+            .iter()
+            .zip(&usable)
+            .map(|(&v, &u)| if u { v } else { 1000.0 })
+            .collect();
+        let mut masked = vec![0.0; w * h];
+        hp.apply(&blocked, Some(&usable), &mut masked, 0.0, 1.0);
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if !usable[i] {
+                    assert!(
+                        masked[i].abs() < f32::MIN_POSITIVE,
+                        "masked pixel {i}: {}",
+                        masked[i]
+                    );
+                } else {
+                    let d = masked[i] - dst[i];
+                    assert!(d.abs() < 3.0, "({x}, {y}): {d} from the unmasked low-pass");
+                }
             }
         }
     }

@@ -8,6 +8,8 @@
 //! misses the geometric best similarity by up to 3 % in scale. Fitting the homography first and
 //! then the similarity to its point correspondences removes that texture bias.
 
+use std::sync::LazyLock;
+
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
@@ -73,10 +75,90 @@ fn apply(m: &Homography, u: f64, v: f64) -> Option<(f64, f64)> {
     })
 }
 
+/// Radial lens distortion shared by both views, in centred pixels: the ideal (pinhole) point of
+/// a pixel `p` is `U(p) = p·(1 + k·|p|²/R²)`, `R` half the shorter side. The one-parameter
+/// undistortion polynomial (the realism bank's own model; a calibrated camera is undistorted
+/// before registration, `crate::calibration`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Radial {
+    pub(crate) k: f64,
+    inv_r2: f64,
+    table: &'static RatioTable,
+}
+
+/// The largest |k| the refinement keeps. `U` must be one-to-one out to the view's corners
+/// (|p|² = 2R²): `1 + 3k·2 > 0`, k > −1/6; 0.12 keeps a margin and moves a corner by a quarter
+/// of its radius, beyond a lens that the 4-DOF control could use uncalibrated (the realism
+/// bank's reach ±0.08).
+const MAX_RADIAL_K: f64 = 0.12;
+
+impl Radial {
+    pub(crate) fn new(k: f64, w: usize, h: usize) -> Self {
+        let r = w.min(h) as f64 / 2.0;
+        Self {
+            k: k.clamp(-MAX_RADIAL_K, MAX_RADIAL_K),
+            inv_r2: 1.0 / (r * r),
+            table: ratio_table(),
+        }
+    }
+
+    /// `U(p)`: the ideal point of pixel `(x, y)`.
+    #[inline]
+    pub(crate) fn undistort(&self, x: f64, y: f64) -> (f64, f64) {
+        let s = 1.0 + self.k * (x * x + y * y) * self.inv_r2;
+        (x * s, y * s)
+    }
+
+    /// `U⁻¹(p)`: the pixel of the ideal point `(x, y)`, `p = s·(x, y)` with `s + a·s³ = 1`,
+    /// `a = k·|(x, y)|²/R²`, interpolated in [`ratio_table`] (beyond the table it
+    /// extrapolates; such points lie outside the view).
+    #[inline]
+    pub(crate) fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        let a = self.k * (x * x + y * y) * self.inv_r2;
+        let t = ((a - RATIO_LO) * (RATIO_CELLS as f64 / (RATIO_HI - RATIO_LO)))
+            .clamp(0.0, RATIO_CELLS as f64 - 1.0);
+        let i = t as i32 as usize;
+        let (s0, s1) = (self.table[i], self.table[i + 1]);
+        let s = s0 + (t - i as f64) * (s1 - s0);
+        (x * s, y * s)
+    }
+}
+
+/// Range of `a` tabulated for [`Radial::distort`]: from the fold of `U` (`s + a·s³` stops
+/// reaching 1 below a = −4/27) to beyond what a view's corners reach at |k| ≤ [`MAX_RADIAL_K`]
+/// (|U(p)|² ≤ 3.1 R², a ≤ 0.37), in 4096 cells (32 KiB).
+const RATIO_LO: f64 = -4.0 / 27.0;
+const RATIO_HI: f64 = 0.6;
+const RATIO_CELLS: usize = 4096;
+
+type RatioTable = [f64; RATIO_CELLS + 1];
+
+/// The root `s` near 1 of `s + a·s³ = 1` over [`RATIO_LO`, `RATIO_HI`], computed once.
+/// Linear interpolation in it is within 3e-4 px of the root for every point that a 256²
+/// view's corner reaches at |k| ≤ [`MAX_RADIAL_K`] (a ≥ −0.139; ~1e-6 px for |a| < 0.1), and
+/// costs no division (Newton's method from 1 takes a chain of five).
+fn ratio_table() -> &'static RatioTable {
+    static TABLE: LazyLock<RatioTable> = LazyLock::new(|| {
+        std::array::from_fn(|i| {
+            // Just inside the fold at its end, where the root is double.
+            let a = (RATIO_LO + (RATIO_HI - RATIO_LO) * i as f64 / RATIO_CELLS as f64)
+                .max(RATIO_LO + 1e-9);
+            let mut s = 1.0f64;
+            for _ in 0..60 {
+                s -= (s + a * s * s * s - 1.0) / (1.0 + 3.0 * a * s * s);
+            }
+            s
+        })
+    });
+    &TABLE
+}
+
 /// Result of [`refine_homography`].
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RefinedH {
     pub(crate) h: Homography,
+    /// The radial distortion estimated with it (`None` when not estimated).
+    pub(crate) radial: Option<Radial>,
     pub(crate) gain: f64,
     pub(crate) offset: f64,
     pub(crate) iterations: usize,
@@ -84,6 +166,13 @@ pub(crate) struct RefinedH {
 
 /// As [`crate::refine::refine`], for a homography. `pairs` must hold the robust weighting's
 /// state: the σ of the residuals carried over from the similarity levels.
+///
+/// With `radial` (a start for [`Radial::k`]) the lens's radial distortion is a ninth unknown:
+/// key pixel `q` is compared with the current image at `U⁻¹(H·U(q))`. Its column of the normal
+/// equations is the key gradient along the displacement a change of `k` makes, carried to the
+/// key, `(q|q|² − A⁻¹·p|p|²)/R²` (`A` the affine part of H, `p = H·U(q)`; first order in `k`):
+/// an approximate Jacobian, which changes the rate of convergence, not the solution the steps
+/// converge to (the residual itself is always the exact model's).
 #[allow(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
@@ -93,6 +182,7 @@ pub(crate) fn refine_homography(
     cur: &[f32],
     cur_usable: Option<&[bool]>,
     start: Homography,
+    radial: Option<f64>,
     gain0: f64,
     offset0: f64,
     p: Params,
@@ -104,58 +194,32 @@ pub(crate) fn refine_homography(
     let l = radius as f32;
     let inv_l = 1.0 / l;
     let mut hm = start;
+    let mut radial = radial.map(|k| Radial::new(k, w, h));
     let (mut gain, mut offset) = (gain0, offset0);
     let mut iterations = 0;
     let stride = p.stride.max(1);
     for _ in 0..p.max_iter {
-        // Sample the current image at H·q.
-        scratch.samples.clear();
-        let mut total = 0usize;
-        let st = stride as f64;
-        let m = p.margin.0.clamp(1, w.min(h) / 4);
-        let mc = p.margin.1.clamp(1, w.min(h) / 4);
-        let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
-        for y in (m..h - m).step_by(stride) {
-            let v = y as f64 - cy;
-            let u0 = m as f64 - cx;
-            // Numerators and denominator of H·q, advanced by `stride` columns per step.
-            let mut nx = hm[0] * u0 + hm[1] * v + hm[2];
-            let mut ny = hm[3] * u0 + hm[4] * v + hm[5];
-            let mut nz = hm[6] * u0 + hm[7] * v + hm[8];
-            for x in (m..w - m).step_by(stride) {
-                let (ax, ay, az) = (nx, ny, nz);
-                nx += hm[0] * st;
-                ny += hm[3] * st;
-                nz += hm[6] * st;
-                let i = y * w + x;
-                if level.weak(i, level.min_energy) {
-                    continue;
-                }
-                total += 1;
-                if !level.usable[i] || az <= 1e-6 {
-                    continue;
-                }
-                let rz = 1.0 / az;
-                let (qx, qy) = (ax * rz + cx, ay * rz + cy);
-                if qx < lo || qy < lo || qx > hi_x || qy > hi_y {
-                    continue;
-                }
-                let Some(val) = bicubic(cur, w, h, qx, qy) else {
-                    continue;
-                };
-                if let Some(m) = cur_usable
-                    && !m[(qy + 0.5) as i32 as usize * w + (qx + 0.5) as i32 as usize]
-                {
-                    continue;
-                }
-                scratch.samples.push(Sample {
-                    i: i as u32,
-                    x: x as u16,
-                    y: y as u16,
-                    v: val,
-                });
-            }
-        }
+        let total = match radial {
+            None => sample_h(
+                level,
+                cur,
+                cur_usable,
+                &hm,
+                stride,
+                p.margin,
+                &mut scratch.samples,
+            ),
+            Some(rad) => sample_radial(
+                level,
+                cur,
+                cur_usable,
+                &hm,
+                rad,
+                stride,
+                p.margin,
+                &mut scratch.samples,
+            ),
+        };
         let n = scratch.samples.len();
         if n < 256 || n < total / 10 {
             break;
@@ -166,35 +230,62 @@ pub(crate) fn refine_homography(
         } else {
             robust_sigma(level, &scratch.samples, gf, of, &mut scratch.abs).max(1e-3)
         };
-        let mut hess = [[0.0f64; 8]; 8];
-        let mut rhs = [0.0f64; 8];
-        let mut row_h = [[0.0f32; 8]; 8];
-        let mut row_b = [0.0f32; 8];
-        let mut moments = Moments::default();
-        for (k, &Sample { i, x, y, v: val }) in scratch.samples.iter().enumerate() {
-            let iu = i as usize;
-            let e = gf * val + of - level.rkey[iu];
-            let wt = weight(p.robust, e, sigma);
-            if wt == 0.0 {
-                continue;
-            }
-            // ∇f from the similarity's steepest-descent images (columns 2, 3 are gx, gy).
-            let sd = level.sd[iu];
+        // ∂W/∂d at identity for ΔH = [[1+d0, d1, d2], [d3, 1+d4, d5], [d6/L, d7/L, 1]] at the
+        // (ideal) key point (u, v); ∇f from the similarity's steepest-descent images (columns
+        // 2, 3 are gx, gy).
+        let jh = |sd: [f32; 4], u: f32, v: f32| {
             let (gx, gy) = (sd[2], sd[3]);
-            let u = f32::from(x) - cx as f32;
-            let v = f32::from(y) - cy as f32;
-            let (un, vn) = (u * inv_l, v * inv_l);
-            // ∂W/∂d at identity for ΔH = [[1+d0, d1, d2], [d3, 1+d4, d5], [d6/L, d7/L, 1]].
             let proj = -(gx * u + gy * v);
-            let j = [gx * u, gx * v, gx, gy * u, gy * v, gy, proj * un, proj * vn];
-            accumulate(&j, wt, e, &mut row_h, &mut row_b);
-            moments.add(wt, val, level.rkey[iu]);
-            if k % 256 == 255 {
-                flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
+            [
+                gx * u,
+                gx * v,
+                gx,
+                gy * u,
+                gy * v,
+                gy,
+                proj * u * inv_l,
+                proj * v * inv_l,
+            ]
+        };
+        let (d, dk, moments) = match radial {
+            None => {
+                let (d, m) = normal_step::<8>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
+                    jh(sd, f32::from(s.x) - cx as f32, f32::from(s.y) - cy as f32)
+                });
+                (d, 0.0, m)
             }
-        }
-        flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
-        let Some(d) = solve::<8, 8>(&hess, &rhs) else {
+            Some(rad) => {
+                // A⁻¹, the inverse of H's affine part (its projective row is ~1e-4/px).
+                let det = hm[0] * hm[4] - hm[1] * hm[3];
+                let ai = [hm[4] / det, -hm[1] / det, -hm[3] / det, hm[0] / det].map(|v| v as f32);
+                let hf = hm.map(|v| v as f32);
+                let (k, ir2) = (rad.k as f32, rad.inv_r2 as f32);
+                let (d9, m) = normal_step::<9>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
+                    let (u, v) = (f32::from(s.x) - cx as f32, f32::from(s.y) - cy as f32);
+                    let q2 = (u * u + v * v) * ir2;
+                    let (uu, vu) = (u * (1.0 + k * q2), v * (1.0 + k * q2));
+                    let rz = 1.0 / (hf[6] * uu + hf[7] * vu + 1.0);
+                    let px = (hf[0] * uu + hf[1] * vu + hf[2]) * rz;
+                    let py = (hf[3] * uu + hf[4] * vu + hf[5]) * rz;
+                    let p2 = (px * px + py * py) * ir2;
+                    let (ex, ey) = (px * p2, py * p2);
+                    let dqx = u * q2 - (ai[0] * ex + ai[1] * ey);
+                    let dqy = v * q2 - (ai[2] * ex + ai[3] * ey);
+                    let j8 = jh(sd, uu, vu);
+                    let mut j = [0.0f32; 9];
+                    j[..8].copy_from_slice(&j8);
+                    j[8] = -(sd[2] * dqx + sd[3] * dqy);
+                    j
+                });
+                let Some(d9) = d9 else {
+                    break;
+                };
+                let mut d = [0.0f64; 8];
+                d.copy_from_slice(&d9[..8]);
+                (Some(d), d9[8], m)
+            }
+        };
+        let Some(d) = d else {
             break;
         };
         let rl = f64::from(l);
@@ -220,26 +311,214 @@ pub(crate) fn refine_homography(
         iterations += 1;
         hm = next;
         (gain, offset) = (g2, o2);
+        // A change dk of k moves a corner by about dk·radius³/R².
+        let corner = |k: f64, r: &Radial| k.abs() * radius.powi(3) * r.inv_r2;
         let step = (d[0].abs() + d[1].abs() + d[3].abs() + d[4].abs() + d[6].abs() + d[7].abs())
             * radius
-            + d[2].hypot(d[5]);
+            + d[2].hypot(d[5])
+            + radial.as_ref().map_or(0.0, |r| corner(dk, r));
+        if let Some(rad) = &mut radial {
+            *rad = Radial::new(rad.k + dk, w, h);
+        }
         if step < p.tol_px {
             break;
         }
     }
     RefinedH {
         h: hm,
+        radial,
         gain,
         offset,
         iterations,
     }
 }
 
+/// One weighted Gauss-Newton step's solution over `scratch.samples` with the Jacobian row `jac`
+/// of each sample (given its steepest-descent entry), and the photometric moments; `None` for
+/// the step when the normal equations are singular.
+fn normal_step<const N: usize>(
+    level: &KeyLevel,
+    scratch: &Scratch,
+    gf: f32,
+    of: f32,
+    robust: Robust,
+    sigma: f32,
+    jac: impl Fn(&Sample, [f32; 4]) -> [f32; N],
+) -> (Option<[f64; N]>, Moments) {
+    let mut hess = [[0.0f64; N]; N];
+    let mut rhs = [0.0f64; N];
+    let mut row_h = [[0.0f32; N]; N];
+    let mut row_b = [0.0f32; N];
+    let mut moments = Moments::default();
+    for (k, s) in scratch.samples.iter().enumerate() {
+        let iu = s.i as usize;
+        let e = gf * s.v + of - level.rkey[iu];
+        let wt = weight(robust, e, sigma);
+        if wt == 0.0 {
+            continue;
+        }
+        let j = jac(s, level.sd[iu]);
+        accumulate(&j, wt, e, &mut row_h, &mut row_b);
+        moments.add(wt, s.v, level.rkey[iu]);
+        if k % 256 == 255 {
+            flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
+        }
+    }
+    flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
+    (solve::<N, N>(&hess, &rhs), moments)
+}
+
+/// Samples the current image at `H·q` for the grid's key pixels `q` (the numerators and the
+/// denominator advanced by `stride` columns per step); returns the number of grid pixels
+/// eligible, sampled or not (outside the overlap).
+fn sample_h(
+    level: &KeyLevel,
+    cur: &[f32],
+    cur_usable: Option<&[bool]>,
+    hm: &Homography,
+    stride: usize,
+    margin: (usize, usize),
+    out: &mut Vec<Sample>,
+) -> usize {
+    let (w, h) = (level.w, level.h);
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    out.clear();
+    let mut total = 0usize;
+    let st = stride as f64;
+    let m = margin.0.clamp(1, w.min(h) / 4);
+    let mc = margin.1.clamp(1, w.min(h) / 4);
+    let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
+    for y in (m..h - m).step_by(stride) {
+        let v = y as f64 - cy;
+        let u0 = m as f64 - cx;
+        let mut nx = hm[0] * u0 + hm[1] * v + hm[2];
+        let mut ny = hm[3] * u0 + hm[4] * v + hm[5];
+        let mut nz = hm[6] * u0 + hm[7] * v + hm[8];
+        for x in (m..w - m).step_by(stride) {
+            let (ax, ay, az) = (nx, ny, nz);
+            nx += hm[0] * st;
+            ny += hm[3] * st;
+            nz += hm[6] * st;
+            let i = y * w + x;
+            if level.weak(i, level.min_energy) {
+                continue;
+            }
+            total += 1;
+            if !level.usable[i] || az <= 1e-6 {
+                continue;
+            }
+            let rz = 1.0 / az;
+            push_sample(
+                level,
+                cur,
+                cur_usable,
+                (x, y),
+                (ax * rz + cx, ay * rz + cy),
+                (lo, hi_x, hi_y),
+                out,
+            );
+        }
+    }
+    total
+}
+
+/// As [`sample_h`], at `U⁻¹(H·U(q))`.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "internal; all plain numbers of one call"
+)]
+fn sample_radial(
+    level: &KeyLevel,
+    cur: &[f32],
+    cur_usable: Option<&[bool]>,
+    hm: &Homography,
+    rad: Radial,
+    stride: usize,
+    margin: (usize, usize),
+    out: &mut Vec<Sample>,
+) -> usize {
+    let (w, h) = (level.w, level.h);
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    out.clear();
+    let mut total = 0usize;
+    let m = margin.0.clamp(1, w.min(h) / 4);
+    let mc = margin.1.clamp(1, w.min(h) / 4);
+    let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
+    for y in (m..h - m).step_by(stride) {
+        for x in (m..w - m).step_by(stride) {
+            let i = y * w + x;
+            if level.weak(i, level.min_energy) {
+                continue;
+            }
+            total += 1;
+            if !level.usable[i] {
+                continue;
+            }
+            let (uu, vu) = rad.undistort(x as f64 - cx, y as f64 - cy);
+            let Some((pu, pv)) = apply(hm, uu, vu) else {
+                continue;
+            };
+            let (px, py) = rad.distort(pu, pv);
+            push_sample(
+                level,
+                cur,
+                cur_usable,
+                (x, y),
+                (px + cx, py + cy),
+                (lo, hi_x, hi_y),
+                out,
+            );
+        }
+    }
+    total
+}
+
+/// Appends the sample of key pixel `(x, y)` at the current image's position `(qx, qy)` when
+/// that lies within `bounds` (`lo`, `hi_x`, `hi_y`), inside the bicubic support and the
+/// caller's mask.
+#[inline]
+fn push_sample(
+    level: &KeyLevel,
+    cur: &[f32],
+    cur_usable: Option<&[bool]>,
+    (x, y): (usize, usize),
+    (qx, qy): (f64, f64),
+    (lo, hi_x, hi_y): (f64, f64, f64),
+    out: &mut Vec<Sample>,
+) {
+    let (w, h) = (level.w, level.h);
+    if qx < lo || qy < lo || qx > hi_x || qy > hi_y {
+        return;
+    }
+    let Some(val) = bicubic(cur, w, h, qx, qy) else {
+        return;
+    };
+    if let Some(m) = cur_usable
+        && !m[(qy + 0.5) as i32 as usize * w + (qx + 0.5) as i32 as usize]
+    {
+        return;
+    }
+    out.push(Sample {
+        i: (y * w + x) as u32,
+        x: x as u16,
+        y: y as u16,
+        v: val,
+    });
+}
+
 /// The least-squares similarity `q ≈ ξ + a·p` (`a = (1/κ)e^{−iθ}`) from current pixels `p` to
 /// the key pixels `q = H⁻¹p`, over a grid of the current pixels whose key point lies in the
 /// key's view; returned as the key → current [`Warp`]. `None` when H is singular or the
 /// overlap holds fewer than 16 grid points.
-pub(crate) fn similarity_of(hm: &Homography, w: usize, h: usize) -> Option<Warp> {
+///
+/// With `radial`, the key pixels are `U⁻¹(H⁻¹·U(p))` ([`Radial`]): the similarity of the whole
+/// estimated mapping, as the realism bank's truth is the similarity of the true one.
+pub(crate) fn similarity_of(
+    hm: &Homography,
+    radial: Option<Radial>,
+    w: usize,
+    h: usize,
+) -> Option<Warp> {
     let inv = invert(hm)?;
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     let (mut n, mut sp, mut sq) = (0.0f64, Complex64::new(0.0, 0.0), Complex64::new(0.0, 0.0));
@@ -248,9 +527,11 @@ pub(crate) fn similarity_of(hm: &Homography, w: usize, h: usize) -> Option<Warp>
     for y in (0..h).step_by(step) {
         for x in (0..w).step_by(step) {
             let p = Complex64::new(x as f64 - cx, y as f64 - cy);
-            let Some((qu, qv)) = apply(&inv, p.re, p.im) else {
+            let (pu, pv) = radial.map_or((p.re, p.im), |r| r.undistort(p.re, p.im));
+            let Some((qu, qv)) = apply(&inv, pu, pv) else {
                 continue;
             };
+            let (qu, qv) = radial.map_or((qu, qv), |r| r.distort(qu, qv));
             if qu.abs() > cx || qv.abs() > cy {
                 continue;
             }
@@ -283,8 +564,45 @@ mod tests {
     #[test]
     fn similarity_of_a_similarity_is_itself() {
         let w = Warp::from_feature(3.0, -5.0, 1.1, 0.4);
-        let back = similarity_of(&from_warp(w), 64, 64).expect("fit");
+        let back = similarity_of(&from_warp(w), None, 64, 64).expect("fit");
         assert!((back.b - w.b).norm() < 1e-9 && (back.c - w.c).norm() < 1e-9);
+    }
+
+    #[test]
+    fn radial_distort_inverts_undistort_over_the_view_and_similarity_of_follows_it() {
+        for k in [-MAX_RADIAL_K, -0.07, 0.0, 0.05, MAX_RADIAL_K] {
+            let r = Radial::new(k, 256, 256);
+            for (x, y) in [(0.0, 0.0), (127.5, 127.5), (-127.5, 60.0), (30.0, -100.0)] {
+                let (ux, uy) = r.undistort(x, y);
+                let (bx, by) = r.distort(ux, uy);
+                assert!(
+                    (bx - x).hypot(by - y) < 3e-4,
+                    "k {k}: ({x}, {y}) → ({bx}, {by})"
+                );
+            }
+        }
+        // Identity H under a lens: the mapping is the identity whatever k, and so is its
+        // similarity; a similarity H under a lens is not a similarity, its fit differs.
+        let id = similarity_of(
+            &from_warp(Warp::from_feature(0.0, 0.0, 1.0, 0.0)),
+            None,
+            64,
+            64,
+        )
+        .expect("fit");
+        let lens = Some(Radial::new(0.1, 64, 64));
+        let same = similarity_of(
+            &from_warp(Warp::from_feature(0.0, 0.0, 1.0, 0.0)),
+            lens,
+            64,
+            64,
+        )
+        .expect("fit");
+        // (to the interpolation of the lens's inverse: 3e-4 px at a 256² view's corner).
+        assert!((same.b - id.b).norm() < 1e-5 && (same.c - id.c).norm() < 1e-4);
+        let w = Warp::from_feature(3.0, -5.0, 1.1, 0.4);
+        let bent = similarity_of(&from_warp(w), lens, 64, 64).expect("fit");
+        assert!((bent.b - w.b).norm() > 1e-3, "{bent:?} vs {w:?}");
     }
 
     #[test]

@@ -149,3 +149,134 @@ fn distorted_images_register_as_accurately_as_undistorted_ones_once_calibrated()
         "distortion should hurt the uncalibrated registration"
     );
 }
+
+/// The realism bank's lens: the ideal point of pixel `p` (centred) is
+/// `U(p) = p·(1 + k·|p|²/128²)`.
+fn undistort(k: f64, x: f64, y: f64) -> (f64, f64) {
+    let s = 1.0 + k * (x * x + y * y) / (128.0 * 128.0);
+    (x * s, y * s)
+}
+
+/// `U⁻¹`, by Newton's method on the radius to machine precision.
+fn distort(k: f64, x: f64, y: f64) -> (f64, f64) {
+    let a = k * (x * x + y * y) / (128.0 * 128.0);
+    let mut s = 1.0;
+    for _ in 0..30 {
+        s -= (s + a * s * s * s - 1.0) / (1.0 + 3.0 * a * s * s);
+    }
+    (x * s, y * s)
+}
+
+#[test]
+fn an_uncalibrated_radial_lens_is_estimated_with_the_homography() {
+    // Both views through the same uncalibrated lens, k = ±0.05-0.07 (a 256² view's corner moves
+    // by 6-9 px): key(q) = tex(U(q)), cur(p) = tex(ξ + (1/κ)·R(−θ)·U(p)). The truth is the
+    // least-squares similarity of the true mapping p → q = U⁻¹(ξ + (1/κ)·R(−θ)·U(p)) over the
+    // pixels both views see, as the realism bank defines it.
+    let cases: [(f64, (f64, f64), f64, f64); 4] = [
+        (0.06, (10.5, -6.0), 1.08, 0.7),
+        (-0.05, (-14.0, 9.0), 0.92, -2.1),
+        (0.07, (6.0, 15.5), 1.15, 2.9),
+        (-0.07, (-8.0, -12.0), 0.87, 1.4),
+    ];
+    let centre = (N as f64 - 1.0) / 2.0;
+    let mut with_lens = Vec::new();
+    let mut without = Vec::new();
+    let mut estimated = Registrar::new(Config::new(N, N)).expect("plan");
+    let mut homography_only = Config::new(N, N);
+    homography_only.radial_distortion = false;
+    let mut plain = Registrar::new(homography_only).expect("plan");
+    for (i, &(k, xi, inv_kappa, theta)) in cases.iter().enumerate() {
+        let tex = Texture::new(60 + i as u64);
+        let (c, s) = (theta.cos(), theta.sin());
+        let map = |u: f64, v: f64| {
+            let (uu, vu) = undistort(k, u, v);
+            (
+                xi.0 + inv_kappa * (c * uu + s * vu),
+                xi.1 + inv_kappa * (-s * uu + c * vu),
+            )
+        };
+        let mut rng = StdRng::seed_from_u64(7 + i as u64);
+        let mut render = |f: &dyn Fn(f64, f64) -> (f64, f64)| -> Vec<u8> {
+            let mut out = vec![0u8; N * N];
+            for r in 0..N {
+                for col in 0..N {
+                    let (x, y) = f(col as f64 - centre, r as f64 - centre);
+                    let noise: f64 = rng.gen_range(-1.0..1.0);
+                    out[r * N + col] = (tex.at(x, y) + noise).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+            out
+        };
+        let key = render(&|u, v| undistort(k, u, v));
+        let cur = render(&map);
+        // The truth: q ≈ ξ' + a·p (complex a = (1/κ)e^{−iθ}) in least squares.
+        let (mut n, mut sp, mut sq, mut spp) = (0.0, (0.0, 0.0), (0.0, 0.0), 0.0);
+        let mut sqp = (0.0, 0.0);
+        for r in (0..N).step_by(2) {
+            for col in (0..N).step_by(2) {
+                let (pu, pv) = (col as f64 - centre, r as f64 - centre);
+                let (mx, my) = map(pu, pv);
+                let (qu, qv) = distort(k, mx, my);
+                if qu.abs() > centre || qv.abs() > centre {
+                    continue;
+                }
+                n += 1.0;
+                sp = (sp.0 + pu, sp.1 + pv);
+                sq = (sq.0 + qu, sq.1 + qv);
+                spp += pu * pu + pv * pv;
+                // q · conj(p)
+                sqp = (sqp.0 + qu * pu + qv * pv, sqp.1 + qv * pu - qu * pv);
+            }
+        }
+        let (mp, mq) = ((sp.0 / n, sp.1 / n), (sq.0 / n, sq.1 / n));
+        let var = spp / n - (mp.0 * mp.0 + mp.1 * mp.1);
+        // a = (E[q p*] − E[q] E[p]*) / var
+        let num = (
+            sqp.0 / n - (mq.0 * mp.0 + mq.1 * mp.1),
+            sqp.1 / n - (mq.1 * mp.0 - mq.0 * mp.1),
+        );
+        let a = (num.0 / var, num.1 / var);
+        let truth_xi = (
+            mq.0 - (a.0 * mp.0 - a.1 * mp.1),
+            mq.1 - (a.0 * mp.1 + a.1 * mp.0),
+        );
+        let truth_ik = a.0.hypot(a.1);
+        let truth_theta = -a.1.atan2(a.0);
+        for (reg, out) in [(&mut estimated, &mut with_lens), (&mut plain, &mut without)] {
+            reg.set_key(&ImageView::new(N, N, &key).expect("view"))
+                .expect("key");
+            let r = reg
+                .register(&ImageView::new(N, N, &cur).expect("view"))
+                .expect("register");
+            let e_xy = (r.feature.xi_x() - truth_xi.0).hypot(r.feature.xi_y() - truth_xi.1);
+            let e_s = 100.0 * (r.feature.inv_kappa() / truth_ik - 1.0);
+            let e_t = angle_diff(r.feature.theta(), truth_theta).to_degrees();
+            out.push((e_xy, e_s, e_t));
+        }
+    }
+    let worst = |v: &[(f64, f64, f64)]| {
+        v.iter().fold((0.0f64, 0.0f64, 0.0f64), |m, e| {
+            (m.0.max(e.0), m.1.max(e.1.abs()), m.2.max(e.2.abs()))
+        })
+    };
+    let (a, b) = (worst(&with_lens), worst(&without));
+    println!(
+        "radial lens estimated: worst |e_xy| {:.4} px, |e_scale| {:.4} %, |e_theta| {:.4} deg",
+        a.0, a.1, a.2
+    );
+    println!(
+        "homography only:       worst |e_xy| {:.4} px, |e_scale| {:.4} %, |e_theta| {:.4} deg",
+        b.0, b.1, b.2
+    );
+    // The clean bank's targets (|e_xy| ≤ 0.10 px at p95, scale ≤ 0.12 %, θ ≤ 0.05°) hold for
+    // every pair; without the lens in the model they do not.
+    assert!(
+        a.0 < 0.1 && a.1 < 0.12 && a.2 < 0.05,
+        "with the radial term: {a:?}"
+    );
+    assert!(
+        b.0 > 2.0 * a.0.max(0.02),
+        "the homography alone should be off under the lens: {b:?} vs {a:?}"
+    );
+}

@@ -4,11 +4,12 @@
 //! `CI=true`, where a missing bank fails.
 //!
 //! Issue 14's targets: success ≥ 99 % overall and ≥ 95 % in every condition; median |e_xy| ≤
-//! 0.15 px in every condition, ≤ 0.3 px for tilt and distortion. The overall success and every
-//! condition but `mixed` meet them and are held to them. `mixed` (three nuisances at once, 12
-//! pairs) does not yet: it is held to the floor reached (see [`MIXED_SUCCESS_FLOOR`]), so that a
-//! regression fails while the target stays visible in the printout. On the in-repository subset
-//! (one pair per condition) only success is held, not the medians.
+//! 0.15 px in every condition, ≤ 0.3 px for tilt and distortion. Every median (`mixed`'s too,
+//! since session 12: 0.105 px) and the overall success meet them and are held to them; so
+//! does every condition's success but `mixed`'s (three nuisances at once, 12 pairs), held to
+//! the floor reached (see [`MIXED_SUCCESS_FLOOR`]), so that a regression fails while the
+//! target stays visible in the printout. On the in-repository subset (one pair per condition)
+//! only success is held, not the medians.
 
 use vservo_testkit::pairs as banks;
 use vservo_vision::Config;
@@ -18,11 +19,9 @@ const OVERALL_TARGET: f64 = 99.0;
 /// Issue 14's per-condition success target, %.
 const CONDITION_TARGET: f64 = 95.0;
 /// Floor of the `mixed` condition's success reached (11 of 12 = 91.7 %; target 95 %). The
-/// failure, r121 (tilt, defocus, occluder), has 1/κ off by 1.9 %.
+/// failure, r121 (tilt, defocus, occluder: the strongest tilt of the bank, model_rms 2.8 px,
+/// texture only on a third of the view), has 1/κ off by 1.9 %.
 const MIXED_SUCCESS_FLOOR: f64 = 91.6;
-/// Floor of `mixed`'s median |e_xy| reached (0.194 px; target 0.15 px), with 0.02 px for the
-/// FFT's CPU-dependent rounding.
-const MIXED_MEDIAN_FLOOR_PX: f64 = 0.22;
 /// Fewest pairs of a condition for its median to be held to a bound: the targets are medians
 /// over the full bank's 12 pairs per condition, not one pair's error (the in-repository subset
 /// holds one per condition, and is held to success only).
@@ -50,11 +49,12 @@ fn realism_bank_success_floor_and_accuracy() {
         } else {
             0.15
         };
-        let (success_bound, median_bound) = if g == "mixed" {
-            (MIXED_SUCCESS_FLOOR, MIXED_MEDIAN_FLOOR_PX)
+        let success_bound = if g == "mixed" {
+            MIXED_SUCCESS_FLOOR
         } else {
-            (CONDITION_TARGET, target_px)
+            CONDITION_TARGET
         };
+        let median_bound = target_px;
         if ok < success_bound {
             misses.push(format!("{g} success {ok:.1} % < {success_bound} %"));
         }

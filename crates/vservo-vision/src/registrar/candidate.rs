@@ -139,12 +139,13 @@ impl Registrar {
                 &self.cur_r,
                 frame_mask,
                 from_warp(start),
+                self.cfg.radial_distortion.then_some(0.0),
                 gain,
                 offset,
                 fine_params,
                 &mut self.scratch,
             );
-            if let Some(sim) = similarity_of(&rh.h, w, h) {
+            if let Some(sim) = similarity_of(&rh.h, rh.radial, w, h) {
                 fine = sim;
                 (gain, offset) = (rh.gain, rh.offset);
                 iterations += rh.iterations;

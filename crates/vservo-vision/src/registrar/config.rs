@@ -83,6 +83,19 @@ pub struct Config {
     /// intensities alone weighs that variation by where the texture is (up to 3 % in scale at
     /// 5° of tilt on the realism bank).
     pub projective: bool,
+    /// With [`Config::projective`], estimate a radial lens distortion with the homography
+    /// (default true): one coefficient k shared by both views, the undistortion polynomial
+    /// `p_ideal = p·(1 + k·|p|²/R²)` in centred pixels, R half the shorter side (the realism
+    /// bank's model). The reported ξ is then the least-squares similarity of the whole
+    /// estimated mapping over the overlap. A calibrated camera is better undistorted before
+    /// registration (`Calibration`); this is for the lens nobody calibrated.
+    ///
+    /// Why: a homography cannot follow radial distortion, so its fit to the intensities weighs
+    /// the distortion by where the texture is, as a similarity fit does a tilt. Measured
+    /// (session 12, realism bank): `distortion` median |e_xy| 0.294 → 0.010 px, `mixed` 0.194
+    /// → 0.143 px; clean bank similarity |e_xy| 0.0070 / 0.0296 → 0.0069 / 0.0315 px (one more
+    /// unknown).
+    pub radial_distortion: bool,
     /// Width σ (px, in the key) of the Gaussian whose blur is subtracted from both images
     /// before the full-resolution refinement compares them (0 = the intensities themselves;
     /// default N/32, 8 px at N = 256). The current image's σ is scaled by the warp's scale, so
@@ -101,6 +114,20 @@ pub struct Config {
     /// registration issue's 0.03 / 0.10 px. Cost: one high-pass of the current image per scale
     /// tried (`vservo bench`: about +20 % per registration).
     pub refine_highpass_sigma_px: f64,
+    /// Width σ (px, in the key; the current image's times the warp's scale, as the high-pass's)
+    /// of a Gaussian low-pass applied to both images of the full-resolution refinement after
+    /// the high-pass (a band-pass; 0 = none; default 1 px).
+    ///
+    /// Why: the highest frequencies are where the two images of a real camera differ most
+    /// (sensor noise, a defocus or motion blur in one of them, JPEG, a rendered or warped view's
+    /// interpolation) and carry little of the texture's gradient. Measured (session 12, with
+    /// [`Config::radial_distortion`]; σ 0 → 1): realism bank median |e_xy| motion blur 0.068 →
+    /// 0.046 px, defocus 0.058 → 0.048, noise 0.029 → 0.009, `mixed` 0.143 → 0.105, 131 of 132
+    /// either way; clean bank similarity 0.0069 / 0.0315 → 0.0034 / 0.0169 px (median / p95),
+    /// translation set 0.0150 / 0.0272 → 0.0070 / 0.0144. σ 0.7 and 1.5: `mixed` 0.079 and
+    /// 0.101 px, clean similarity 0.0041 and 0.0039 px median, motion blur 0.062 and 0.030 px,
+    /// illumination 0.014 and 0.018 px (0.014 at 1).
+    pub refine_lowpass_sigma_px: f64,
     /// A refinement that moves some pixel farther than this from the POC estimate is rejected
     /// (px, default 16: the coarse level and the robust weights widen the basin well beyond the
     /// POC's own error, so only a gross jump is distrusted).
@@ -176,7 +203,9 @@ impl Config {
             robustness: Robustness::Tukey,
             photometric: true,
             projective: true,
+            radial_distortion: true,
             refine_highpass_sigma_px: n / 32.0,
+            refine_lowpass_sigma_px: 1.0,
             refine_max_move_px: 16.0,
             static_suppression: false,
             translation_taper: 1.0,

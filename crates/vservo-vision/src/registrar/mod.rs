@@ -272,6 +272,11 @@ impl Registrar {
         if !(hp == 0.0 || (hp >= 0.5 && hp <= n / 4.0)) {
             return bad("refine_highpass_sigma_px", hp);
         }
+        // 0 (off), or at most a tenth of the view (the band left must hold texture).
+        let lp = cfg.refine_lowpass_sigma_px;
+        if !(lp == 0.0 || (lp > 0.0 && lp <= n / 10.0)) {
+            return bad("refine_lowpass_sigma_px", lp);
+        }
         let (lr, lc) = (cfg.log_polar_rows, cfg.log_polar_cols);
         let fft = RealFft2::new(w, h);
         let lp_fft = RealFft2::new(lc, lr);
@@ -408,8 +413,13 @@ impl Registrar {
         let [full, coarse] = &mut self.levels;
         let sigma = self.cfg.refine_highpass_sigma_px;
         let usable = self.has_mask.then_some(&self.cur_usable[..]);
-        self.high_pass
-            .apply(&full.key, usable, &mut full.rkey, sigma);
+        self.high_pass.apply(
+            &full.key,
+            usable,
+            &mut full.rkey,
+            sigma,
+            self.cfg.refine_lowpass_sigma_px,
+        );
         refine::half(&full.key, self.w, self.h, &mut coarse.key);
         window_into(
             &coarse.key,
@@ -733,7 +743,8 @@ impl Registrar {
         window_into(&self.real, Some(&self.mask), window, &mut self.windowed);
     }
 
-    /// `cur_r`: the current image high-passed at [`Config::refine_highpass_sigma_px`] times the
+    /// `cur_r`: the current image band-passed at [`Config::refine_highpass_sigma_px`] and
+    /// [`Config::refine_lowpass_sigma_px`] times the
     /// scale `kappa` (= 1/(1/κ)) of the warp, so that both images lose the same band of the
     /// scene (a filter of fixed width in pixels would take another band from a zoomed view and
     /// pull the scale). Kept while the scale changes the width by less than 0.5 %.
@@ -743,8 +754,13 @@ impl Registrar {
             return;
         }
         let usable = self.has_mask.then_some(&self.cur_usable[..]);
-        self.high_pass
-            .apply(&self.cur, usable, &mut self.cur_r, sigma);
+        self.high_pass.apply(
+            &self.cur,
+            usable,
+            &mut self.cur_r,
+            sigma,
+            self.cfg.refine_lowpass_sigma_px * kappa,
+        );
         self.cur_r_sigma = sigma;
     }
 
