@@ -52,19 +52,21 @@ fn stages(c: &mut Criterion) {
                 .expect("register_near")
         })
     });
-    // The refinement on the strongest half of its sample grid
-    // (Config::refine_gradient_fraction = 0.5), against the default whole grid in the same run.
+    // The refinement on its whole sample grid (Config::refine_gradient_fraction = 1), against
+    // the default strongest half of each block in the same run.
     let mut cfg = Config::new(N, N);
-    cfg.refine_gradient_fraction = 0.5;
-    let mut half = Registrar::new(cfg).expect("plan");
-    half.set_key(&ImageView::new(N, N, &key).expect("view"))
+    cfg.refine_gradient_fraction = 1.0;
+    let mut whole = Registrar::new(cfg).expect("plan");
+    whole
+        .set_key(&ImageView::new(N, N, &key).expect("view"))
         .expect("key");
-    c.bench_function("register_full_256_strongest_half", |b| {
-        b.iter(|| half.register(black_box(&similar)).expect("register"))
+    c.bench_function("register_full_256_whole_grid", |b| {
+        b.iter(|| whole.register(black_box(&similar)).expect("register"))
     });
-    c.bench_function("register_near_256_strongest_half", |b| {
+    c.bench_function("register_near_256_whole_grid", |b| {
         b.iter(|| {
-            half.register_near(black_box(&similar), black_box(&prior))
+            whole
+                .register_near(black_box(&similar), black_box(&prior))
                 .expect("register_near")
         })
     });

@@ -400,7 +400,7 @@ fn sample_h(
             ny += hm[3] * st;
             nz += hm[6] * st;
             let i = y * w + x;
-            if level.weak(i, level.min_energy) {
+            if level.weak(i, level.selective) {
                 continue;
             }
             total += 1;
@@ -447,7 +447,7 @@ fn sample_radial(
     for y in (m..h - m).step_by(stride) {
         for x in (m..w - m).step_by(stride) {
             let i = y * w + x;
-            if level.weak(i, level.min_energy) {
+            if level.weak(i, level.selective) {
                 continue;
             }
             total += 1;

@@ -64,11 +64,11 @@ pub(crate) struct KeyLevel {
     pub(crate) sd: Vec<[f32; 4]>,
     /// Pixels the caller did not mask.
     pub(crate) usable: Vec<bool>,
-    /// The refinement samples only key pixels whose squared gradient `gx² + gy²` reaches this
-    /// (0: all; see [`KeyLevel::keep_strongest`]).
-    pub(crate) min_energy: f32,
-    /// Scratch of [`KeyLevel::keep_strongest`] (a grid's worth, allocated once).
-    energy: Vec<f32>,
+    /// Whether the refinement samples only the key pixels marked in `strong` (false: all; see
+    /// [`KeyLevel::keep_strongest`]).
+    pub(crate) selective: bool,
+    /// The grid pixels kept by [`KeyLevel::keep_strongest`] (allocated once).
+    strong: Vec<bool>,
 }
 
 impl KeyLevel {
@@ -80,8 +80,8 @@ impl KeyLevel {
             rkey: vec![0.0; w * h],
             sd: vec![[0.0; 4]; w * h],
             usable: vec![true; w * h],
-            min_energy: 0.0,
-            energy: Vec::with_capacity(w * h),
+            selective: false,
+            strong: vec![true; w * h],
         }
     }
 
@@ -104,45 +104,64 @@ impl KeyLevel {
                 self.sd[i] = [gx * uu + gy * vv, -gx * vv + gy * uu, gx, gy];
             }
         }
-        self.min_energy = 0.0;
+        self.selective = false;
     }
 
-    /// Whether key pixel `i` is left out under the threshold `min_energy` (never when it is 0:
-    /// the default whole grid reads no gradient for it).
+    /// Whether key pixel `i` is left out by a `selective` sampling ([`KeyLevel::keep_strongest`];
+    /// never without: the default whole grid reads no flag for it).
     #[inline]
-    pub(crate) fn weak(&self, i: usize, min_energy: f32) -> bool {
-        min_energy > 0.0 && energy(&self.sd[i]) < min_energy
+    pub(crate) fn weak(&self, i: usize, selective: bool) -> bool {
+        selective && !self.strong[i]
     }
 
-    /// Sets [`KeyLevel::min_energy`] so that the `fraction` of the refinement's grid (every
-    /// `stride`-th pixel from `margin` in) with the strongest gradient is sampled, but never
-    /// fewer than [`MIN_STRONG_SAMPLES`]: the quantile of `gx² + gy²` over the grid. Call after
+    /// Marks in `strong` the `fraction` of the refinement's grid (every `stride`-th pixel from
+    /// `margin` in) with the strongest gradient `gx² + gy²` in each block of
+    /// [`STRONG_BLOCK`]² grid pixels, so that the kept pixels stay spread over the view as the
+    /// grid is (a threshold over the whole grid can leave them clustered where the texture is
+    /// strongest, which conditions scale and rotation worse); never fewer than
+    /// [`MIN_STRONG_SAMPLES`] in all. Sets [`KeyLevel::selective`]. Call after
     /// [`KeyLevel::compute_gradients`]; allocates nothing.
     pub(crate) fn keep_strongest(&mut self, fraction: f64, stride: usize, margin: usize) {
+        self.selective = false;
         if fraction >= 1.0 {
-            self.min_energy = 0.0;
             return;
         }
         let (w, h) = (self.w, self.h);
+        let st = stride.max(1);
         let m = margin.clamp(1, w.min(h) / 4);
-        self.energy.clear();
-        for y in (m..h - m).step_by(stride.max(1)) {
-            let row = &self.sd[y * w..(y + 1) * w];
-            self.energy
-                .extend(row[m..w - m].iter().step_by(stride.max(1)).map(energy));
+        let (xs, ys) = ((m..w - m).step_by(st), (m..h - m).step_by(st));
+        let (nx, ny) = (xs.len(), ys.len());
+        let n = nx * ny;
+        let share = fraction.max(n.min(MIN_STRONG_SAMPLES) as f64 / n.max(1) as f64);
+        if share >= 1.0 {
+            return;
         }
-        let n = self.energy.len();
-        let keep = ((fraction * n as f64) as usize).max(n.min(MIN_STRONG_SAMPLES));
-        self.min_energy = if keep >= n {
-            0.0
-        } else {
-            *self
-                .energy
-                .select_nth_unstable_by(n - keep, f32::total_cmp)
-                .1
-        };
+        let mut energies = [(0.0f32, 0usize); STRONG_BLOCK * STRONG_BLOCK];
+        for by in (0..ny).step_by(STRONG_BLOCK) {
+            for bx in (0..nx).step_by(STRONG_BLOCK) {
+                let mut count = 0;
+                for gy in by..(by + STRONG_BLOCK).min(ny) {
+                    for gx in bx..(bx + STRONG_BLOCK).min(nx) {
+                        let i = (m + gy * st) * w + m + gx * st;
+                        energies[count] = (energy(&self.sd[i]), i);
+                        count += 1;
+                    }
+                }
+                let block = &mut energies[..count];
+                block.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+                let keep = (share * count as f64).ceil() as usize;
+                for (k, &(_, i)) in block.iter().enumerate() {
+                    self.strong[i] = k < keep;
+                }
+            }
+        }
+        self.selective = true;
     }
 }
+
+/// Side, in grid pixels, of the blocks within which [`KeyLevel::keep_strongest`] ranks the
+/// gradients (4: 12 px at stride 3, 8 of 16 kept at one half).
+pub(crate) const STRONG_BLOCK: usize = 4;
 
 /// The squared key gradient `gx² + gy²` of a pixel's steepest-descent entry.
 #[inline]
@@ -253,7 +272,7 @@ pub(crate) fn quality(
         warp,
         stride,
         (0, 0),
-        0.0,
+        false,
         &mut scratch.samples,
     );
     let (w, h) = (level.w, level.h);
@@ -302,8 +321,9 @@ pub(crate) fn quality(
     }
 }
 
-/// Samples the current image at the warped key pixels whose squared gradient reaches
-/// `min_energy`; returns the number of such key pixels, sampled or not (outside the overlap).
+/// Samples the current image at the warped key pixels (those that
+/// [`KeyLevel::keep_strongest`] keeps when `selective`; returns the number of such key pixels,
+/// sampled or not (outside the overlap).
 #[allow(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
@@ -315,7 +335,7 @@ fn sample(
     warp: Warp,
     stride: usize,
     margin: (usize, usize),
-    min_energy: f32,
+    selective: bool,
     out: &mut Vec<Sample>,
 ) -> usize {
     let (w, h) = (level.w, level.h);
@@ -336,7 +356,7 @@ fn sample(
             let (qx, qy) = (px, py);
             px += sx;
             py += sy;
-            if level.weak(i, min_energy) {
+            if level.weak(i, selective) {
                 continue;
             }
             total += 1;
@@ -445,7 +465,7 @@ pub(crate) fn refine(
             warp,
             stride,
             p.margin,
-            level.min_energy,
+            level.selective,
             &mut scratch.samples,
         );
         let n = scratch.samples.len();
@@ -713,37 +733,62 @@ mod tests {
     }
 
     #[test]
-    fn keep_strongest_keeps_the_asked_share_of_the_grid_and_never_too_few() {
-        let strong_share = |n: usize, fraction: f64| {
+    fn keep_strongest_keeps_the_asked_share_of_each_block_and_never_too_few() {
+        // A texture whose gradient grows to the right: a threshold over the whole grid would
+        // keep only the right half; the selection per block keeps the strongest half of every
+        // block, all over the view.
+        let kept = |n: usize, fraction: f64| {
             let mut level = KeyLevel::new(n, n);
             for (i, v) in level.rkey.iter_mut().enumerate() {
                 *v = ((i * 7919) % 251) as f32 * ((i % n) as f32 / n as f32);
             }
             level.compute_gradients();
             level.keep_strongest(fraction, 3, 8);
-            let grid: Vec<f32> = (8..n - 8)
+            let grid: Vec<usize> = (8..n - 8)
                 .step_by(3)
                 .flat_map(|y| (8..n - 8).step_by(3).map(move |x| y * n + x))
-                .map(|i| level.sd[i][2].powi(2) + level.sd[i][3].powi(2))
                 .collect();
-            let kept = grid.iter().filter(|&&e| e >= level.min_energy).count();
-            (kept, grid.len(), level.min_energy)
+            let strong: Vec<usize> = grid
+                .iter()
+                .copied()
+                .filter(|&i| !level.weak(i, level.selective))
+                .collect();
+            (level, grid, strong)
         };
-        // 256²: 80² grid pixels, half kept (ties aside).
-        let (kept, n, min) = strong_share(256, 0.5);
-        assert!(min > 0.0 && kept.abs_diff(n / 2) <= 2, "{kept} of {n}");
-        // The whole grid, and a grid below the floor, are used whole.
-        assert!(strong_share(256, 1.0).2 <= 0.0);
-        let (kept, n, min) = strong_share(128, 0.5);
+        let e = |l: &KeyLevel, i: usize| l.sd[i][2].powi(2) + l.sd[i][3].powi(2);
+        // 256²: 80² grid pixels in 20² blocks of 16, 8 kept in each.
+        let (level, grid, strong) = kept(256, 0.5);
+        assert!(level.selective);
+        assert_eq!(strong.len(), grid.len() / 2);
+        let left = strong.iter().filter(|&&i| i % 256 < 128).count();
         assert!(
-            n < MIN_STRONG_SAMPLES && kept == n && min == 0.0,
-            "{kept} of {n}"
+            left.abs_diff(strong.len() / 2) < strong.len() / 10,
+            "{left} of {} kept in the left half",
+            strong.len()
         );
-        // Between: the floor.
-        let (kept, n, _) = strong_share(256, 0.2);
+        // Within a block, every kept pixel is at least as strong as every one left out.
+        let block: Vec<usize> = (0..4)
+            .flat_map(|gy| (0..4).map(move |gx| (8 + 3 * gy) * 256 + 8 + 3 * gx))
+            .collect();
+        let (ins, outs): (Vec<usize>, Vec<usize>) =
+            block.iter().partition(|&&i| !level.weak(i, true));
+        let weakest_in = ins
+            .iter()
+            .map(|&i| e(&level, i))
+            .fold(f32::INFINITY, f32::min);
+        let strongest_out = outs.iter().map(|&i| e(&level, i)).fold(0.0f32, f32::max);
+        assert!(ins.len() == 8 && weakest_in >= strongest_out);
+        // The whole grid, and a grid below the floor, are used whole.
+        assert!(!kept(256, 1.0).0.selective);
+        let (level, grid, strong) = kept(128, 0.5);
+        assert!(grid.len() < MIN_STRONG_SAMPLES && !level.selective && strong.len() == grid.len());
+        // Between: at least the floor.
+        let (_, grid, strong) = kept(256, 0.2);
         assert!(
-            n > MIN_STRONG_SAMPLES && kept.abs_diff(MIN_STRONG_SAMPLES) <= 2,
-            "{kept}"
+            grid.len() > MIN_STRONG_SAMPLES && strong.len() >= MIN_STRONG_SAMPLES,
+            "{} of {}",
+            strong.len(),
+            grid.len()
         );
     }
 

@@ -49,21 +49,25 @@ pub struct Config {
     /// POC), for accuracy the banks' targets do not need (clean bank |e_xy| median 0.0042 vs
     /// 0.0062 px, both far below 0.03 px; realism bank 130 of 132 either way).
     pub refine_stride: usize,
-    /// Of the full-resolution level's sample grid, the fraction whose key gradient is strongest
-    /// is refined (in (0, 1]; default 1, the whole grid): a pixel's weight in the normal
-    /// equations is its gradient squared, and the weak half carries little of it but costs
-    /// half of each step. At least 2048 grid pixels are kept (all of a smaller grid: with half
-    /// of a 128² view's, clean rendered pairs lost precision in scale and angle). Measured
-    /// (issue 16, session 11, criterion `register_*_256` against `*_strongest_half` in the
-    /// same runs): with 0.5 `register_near` and `register` cost about 0.75 and 0.85 of the
-    /// whole grid's time; clean bank similarity |e_xy| 0.0073 / 0.0296 px (whole grid 0.0070
-    /// / 0.0296), translation 0.0141 / 0.0310 (0.0142 / 0.0276); realism bank 131 of 132
-    /// either way, from a prior 131 (130). Not the default: in the closed loop against
-    /// sim-robot (`tests/tests/ur_link.rs`) the vservo link's tracking RMS varied 0.043-0.117
-    /// px over three runs against 0.045-0.054 px with the whole grid. A selection by strength
-    /// alone can leave the strong pixels clustered, which conditions scale and rotation worse
-    /// than the grid (a selection per block would keep the spread; not measured yet). The
-    /// half-resolution level and the confidence always use their whole grids.
+    /// Of each block of 4x4 pixels of the full-resolution level's sample grid, the fraction
+    /// whose key gradient is strongest is refined (in (0, 1]; default 0.5; 1 is the whole
+    /// grid): a pixel's weight in the normal equations is its gradient squared, so the weak
+    /// half carries little of it but costs half of each step. At least 2048 grid pixels are
+    /// kept (all of a smaller grid: with half of a 128² view's, clean rendered pairs lost
+    /// precision in scale and angle). The half-resolution level and the confidence always use
+    /// their whole grids.
+    ///
+    /// Per block, not over the whole grid: session 11 tried one threshold over the grid (off by
+    /// default then), and in the closed loop against sim-robot (`tests/tests/ur_link.rs`) the
+    /// vservo link's tracking RMS |ξxy| varied 0.043-0.117 px over three runs against
+    /// 0.045-0.054 px with the whole grid: the strong pixels can cluster where the texture is
+    /// strongest, which conditions scale and rotation worse. Per block they keep the grid's
+    /// spread. Measured (session 12, with the radial term and the band-pass): six closed-loop
+    /// runs 0.046-0.068 px (whole grid 0.042 px in one run), CB3 and e-Series ratios
+    /// 0.68-1.34; realism bank 131 of 132 either way, `mixed` median 0.105 → 0.080 px; clean
+    /// bank similarity 0.0034 / 0.0169 → 0.0035 / 0.0176 px (median / p95); the bench pair's
+    /// `register` about 0.75 of the whole grid's time (interleaved in one process, min 4094 →
+    /// 3019 µs).
     pub refine_gradient_fraction: f64,
     /// Gauss-Newton steps on the half-resolution level before the full one (default 10; 0
     /// skips the coarse level; steps stop early like the full level's). The coarse level widens
@@ -198,7 +202,7 @@ impl Config {
             refine_iterations: 8,
             refine_tolerance_px: 0.01,
             refine_stride: 3,
-            refine_gradient_fraction: 1.0,
+            refine_gradient_fraction: 0.5,
             refine_coarse_iterations: 10,
             robustness: Robustness::Tukey,
             photometric: true,
