@@ -111,7 +111,7 @@ fn late_spread(csv: &str, column: &str, z0: f64) -> f64 {
 
 /// Done when: `vservo sim paper-5.3` (4 s, 2x2 supersampling) — every estimator ends near the
 /// true Z0 (measured: scale 9.9e-4, translation 6.3e-5, Kalman 6.7e-5 relative), the scale method
-/// keeps moving more than the translation method, and the Kalman filter settles within 0.1 % at
+/// keeps moving more than the translation method (late spread 2.07x), and the Kalman filter settles within 0.1 % at
 /// least as early as the scale RLS (which may never settle: `null`) and at most one frame after
 /// the translation RLS (measured 0.375 s and 0.25 s).
 #[test]
@@ -158,7 +158,15 @@ fn paper_5_3_short_estimators_converge_scale_oscillates_more() {
         late_spread(&csv, "rls_scale", z0),
         late_spread(&csv, "rls_translation", z0),
     );
-    assert!(ls > 3.0 * lt, "scale spread {ls} vs translation {lt}");
+    // The margin depends on the registration's scale noise, which the scale RLS integrates:
+    // 3.18x with the whole sample grid of the fine level, 2.07x with the strongest half of each
+    // block (session 12: the scale spread 5.6e-4 → 3.6e-4, the translation's 1.76e-4 →
+    // 1.72e-4). The paper's observation is the order, held here with a margin of 1.5.
+    println!(
+        "late spread: scale {ls:.3e}, translation {lt:.3e} ({:.2}x)",
+        ls / lt
+    );
+    assert!(ls > 1.5 * lt, "scale spread {ls} vs translation {lt}");
     for file in ["fig9_depth.svg", "fig9_depth.png"] {
         assert!(
             std::fs::metadata(dir.join(file)).unwrap().len() > 0,
