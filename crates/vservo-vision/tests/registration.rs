@@ -242,6 +242,18 @@ fn bad_inputs_give_typed_errors() {
         Registrar::new(cfg),
         Err(VisionError::BadConfig { .. })
     ));
+    // The band-pass's low-pass: NaN, negative, or wider than a tenth of the view.
+    for bad in [f64::NAN, -1.0, 7.0] {
+        let mut cfg = Config::new(64, 64);
+        cfg.refine_lowpass_sigma_px = bad;
+        assert!(matches!(
+            Registrar::new(cfg),
+            Err(VisionError::BadConfig {
+                what: "refine_lowpass_sigma_px",
+                ..
+            })
+        ));
+    }
 
     let mut reg = registrar(64);
     let tex = Texture::new(17);
