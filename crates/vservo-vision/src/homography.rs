@@ -110,8 +110,8 @@ impl Radial {
     }
 
     /// `U⁻¹(p)`: the pixel of the ideal point `(x, y)`, `p = s·(x, y)` with `s + a·s³ = 1`,
-    /// `a = k·|(x, y)|²/R²`, interpolated in [`ratio_table`] (beyond the table it
-    /// extrapolates; such points lie outside the view).
+    /// `a = k·|(x, y)|²/R²`, interpolated in [`ratio_table`] (beyond the table, its end
+    /// value: such points lie outside the view).
     #[inline]
     pub(crate) fn distort(&self, x: f64, y: f64) -> (f64, f64) {
         let a = self.k * (x * x + y * y) * self.inv_r2;
@@ -252,6 +252,9 @@ pub(crate) fn refine_homography(
                 let (d, m) = normal_step::<8>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
                     jh(sd, f32::from(s.x) - cx as f32, f32::from(s.y) - cy as f32)
                 });
+                let Some(d) = d else {
+                    break;
+                };
                 (d, 0.0, m)
             }
             Some(rad) => {
@@ -282,11 +285,8 @@ pub(crate) fn refine_homography(
                 };
                 let mut d = [0.0f64; 8];
                 d.copy_from_slice(&d9[..8]);
-                (Some(d), d9[8], m)
+                (d, d9[8], m)
             }
-        };
-        let Some(d) = d else {
-            break;
         };
         let rl = f64::from(l);
         let dh: Homography = [
@@ -312,11 +312,10 @@ pub(crate) fn refine_homography(
         hm = next;
         (gain, offset) = (g2, o2);
         // A change dk of k moves a corner by about dk·radius³/R².
-        let corner = |k: f64, r: &Radial| k.abs() * radius.powi(3) * r.inv_r2;
         let step = (d[0].abs() + d[1].abs() + d[3].abs() + d[4].abs() + d[6].abs() + d[7].abs())
             * radius
             + d[2].hypot(d[5])
-            + radial.as_ref().map_or(0.0, |r| corner(dk, r));
+            + radial.map_or(0.0, |r| dk.abs() * radius.powi(3) * r.inv_r2);
         if let Some(rad) = &mut radial {
             *rad = Radial::new(rad.k + dk, w, h);
         }

@@ -321,9 +321,9 @@ pub(crate) fn quality(
     }
 }
 
-/// Samples the current image at the warped key pixels (those that
-/// [`KeyLevel::keep_strongest`] keeps when `selective`; returns the number of such key pixels,
-/// sampled or not (outside the overlap).
+/// Samples the current image at the warped key pixels of the grid (when `selective`, those
+/// that [`KeyLevel::keep_strongest`] kept); returns the number of such key pixels, sampled or
+/// not (outside the overlap).
 #[allow(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
