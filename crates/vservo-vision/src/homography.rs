@@ -13,8 +13,8 @@ use std::sync::LazyLock;
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
-    KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, accumulate, flush, robust_sigma,
-    solve, weight,
+    KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, accumulate, flush, grid_bounds,
+    robust_sigma, solve, weight,
 };
 use crate::warp::bicubic;
 
@@ -384,9 +384,7 @@ fn sample_h(
     out.clear();
     let mut total = 0usize;
     let st = stride as f64;
-    let m = margin.0.clamp(1, w.min(h) / 4);
-    let mc = margin.1.clamp(1, w.min(h) / 4);
-    let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
+    let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
     for y in (m..h - m).step_by(stride) {
         let v = y as f64 - cy;
         let u0 = m as f64 - cx;
@@ -440,9 +438,7 @@ fn sample_radial(
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     out.clear();
     let mut total = 0usize;
-    let m = margin.0.clamp(1, w.min(h) / 4);
-    let mc = margin.1.clamp(1, w.min(h) / 4);
-    let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
+    let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
     for y in (m..h - m).step_by(stride) {
         for x in (m..w - m).step_by(stride) {
             let i = y * w + x;

@@ -321,6 +321,15 @@ pub(crate) fn quality(
     }
 }
 
+/// The refinement grid's first key row and column `m` (`margin.0`, at least 1 and at most a
+/// quarter of the side) and the box `(lo, hi_x, hi_y)` of current-image positions kept
+/// (`margin.1` from the border): where the high-pass's window was cut by either border.
+pub(crate) fn grid_bounds(w: usize, h: usize, margin: (usize, usize)) -> (usize, (f64, f64, f64)) {
+    let m = margin.0.clamp(1, w.min(h) / 4);
+    let mc = margin.1.clamp(1, w.min(h) / 4);
+    (m, (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64))
+}
+
 /// Samples the current image at the warped key pixels of the grid (when `selective`, those
 /// that [`KeyLevel::keep_strongest`] kept); returns the number of such key pixels, sampled or
 /// not (outside the overlap).
@@ -344,9 +353,7 @@ fn sample(
     let (sx, sy) = (bx * stride as f64, by * stride as f64);
     out.clear();
     let mut total = 0;
-    let m = margin.0.clamp(1, w.min(h) / 4);
-    let mc = margin.1.clamp(1, w.min(h) / 4);
-    let (lo, hi_x, hi_y) = (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64);
+    let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
     for y in (m..h - m).step_by(stride) {
         let q0 = Complex64::new(m as f64 - cx, y as f64 - cy);
         let p0 = warp.b * q0 + warp.c;
