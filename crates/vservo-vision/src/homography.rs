@@ -198,7 +198,11 @@ pub(crate) fn refine_homography(
     let (mut gain, mut offset) = (gain0, offset0);
     let mut iterations = 0;
     let stride = p.stride.max(1);
-    for _ in 0..p.max_iter {
+    scratch.occlusion.clear();
+    let mut occlusion_looked = !p.occlusion;
+    let (mut max_iter, mut it) = (p.max_iter, 0);
+    while it < max_iter {
+        it += 1;
         let total = match radial {
             None => sample_h(
                 level,
@@ -220,6 +224,7 @@ pub(crate) fn refine_homography(
                 &mut scratch.samples,
             ),
         };
+        scratch.occlusion.retain(&mut scratch.samples);
         let n = scratch.samples.len();
         if n < 256 || n < total / 10 {
             break;
@@ -319,7 +324,19 @@ pub(crate) fn refine_homography(
         if let Some(rad) = &mut radial {
             *rad = Radial::new(rad.k + dk, w, h);
         }
-        if step < p.tol_px {
+        if step < p.tol_px || it == max_iter {
+            // Converged (or out of steps): once, the occluded blocks from this step's
+            // residuals, and up to half the steps again without them.
+            if !occlusion_looked {
+                occlusion_looked = true;
+                if scratch
+                    .occlusion
+                    .detect(level, &scratch.samples, gf, of, sigma)
+                {
+                    max_iter = max_iter.max(it + p.max_iter.div_ceil(2));
+                    continue;
+                }
+            }
             break;
         }
     }

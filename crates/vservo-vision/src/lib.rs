@@ -41,6 +41,7 @@ mod fft2;
 mod filter;
 mod homography;
 mod image;
+mod occlusion;
 mod poc;
 mod refine;
 mod registrar;

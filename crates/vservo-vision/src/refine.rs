@@ -16,6 +16,7 @@
 
 use rustfft::num_complex::Complex64;
 
+use crate::occlusion::Occlusion;
 use crate::warp::bicubic;
 
 /// The similarity warp key → current: `p = b·q + c` in centred complex coordinates.
@@ -198,6 +199,9 @@ pub(crate) struct Params {
     /// `margin.1` to the current image's are left out (px): where the high-pass filter's
     /// window was cut by the border (its width differs between the images with the scale).
     pub(crate) margin: (usize, usize),
+    /// Find the occluded blocks once converged and leave them out of further steps
+    /// ([`crate::occlusion`]; the projective fine level only).
+    pub(crate) occlusion: bool,
 }
 
 /// One valid sample: a key pixel and the warped current image's value there.
@@ -218,13 +222,16 @@ pub(crate) struct Scratch {
     /// The valid samples.
     pub(crate) samples: Vec<Sample>,
     pub(crate) abs: Vec<f32>,
+    pub(crate) occlusion: Occlusion,
 }
 
 impl Scratch {
-    pub(crate) fn new(n: usize) -> Self {
+    /// For levels of at most `w x h` pixels.
+    pub(crate) fn new(w: usize, h: usize) -> Self {
         Self {
-            samples: Vec::with_capacity(n),
-            abs: Vec::with_capacity(n),
+            samples: Vec::with_capacity(w * h),
+            abs: Vec::with_capacity(w * h),
+            occlusion: Occlusion::new(w, h),
         }
     }
 }

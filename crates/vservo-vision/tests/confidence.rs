@@ -4,17 +4,16 @@
 //! the realism bank as failures that must be flagged. The realism bank is skipped with a message
 //! when missing, except under `CI=true`; the clean bank must be present.
 //!
-//! Held to the target: the clean bank, the mismatched pairs (every one fails and is flagged)
-//! and the 99 % of successes. Not yet at the target: one failure of the realism bank's `mixed`
-//! condition scores above the threshold (r121 at 0.86: a near miss, off by 2 % in 1/κ under
-//! tilt, defocus and an occluder, that the block correlation cannot tell from a success); it is
-//! held to the floor [`TRUSTED_FAILURES_FLOOR`].
+//! Every part is held to the target: the clean bank, the realism bank (no failure at or above
+//! the threshold since session 13: r121, a near miss at 0.86 that the block correlation could
+//! not tell from a success, now registers), the mismatched pairs (every one fails and is
+//! flagged) and the 99 % of successes.
 
 use vservo_testkit::pairs::{self as banks, Scored};
 use vservo_vision::{CONFIDENCE_THRESHOLD, Config};
 
-/// Realism-bank failures scoring at or above the threshold, at most (issue 14's target: 0).
-const TRUSTED_FAILURES_FLOOR: usize = 1;
+/// Realism-bank failures scoring at or above the threshold, at most (issue 14's target).
+const TRUSTED_FAILURES_TARGET: usize = 0;
 
 /// Lowest confidence of a success, highest of a failure, and the share of successes at or
 /// above the threshold.
@@ -51,7 +50,7 @@ fn rule(name: &str, scored: &[Scored]) -> (f64, f64, f64) {
 }
 
 #[test]
-fn confidence_separates_failures_from_successes_floor() {
+fn confidence_separates_failures_from_successes() {
     let clean = banks::load(&vservo_testkit::bank());
     let mut failures = Vec::new();
     let scored = banks::run(&clean, Config::new);
@@ -92,13 +91,13 @@ fn confidence_separates_failures_from_successes_floor() {
                 .filter(|r| !r.success && r.confidence >= CONFIDENCE_THRESHOLD)
                 .count();
             println!(
-                "realism: {trusted} failures at or above the threshold (issue 14's target 0, \
-                 floor {TRUSTED_FAILURES_FLOOR})"
+                "realism: {trusted} failures at or above the threshold (issue 14's target \
+                 {TRUSTED_FAILURES_TARGET})"
             );
-            if trusted > TRUSTED_FAILURES_FLOOR {
+            if trusted > TRUSTED_FAILURES_TARGET {
                 failures.push(format!(
-                    "realism: {trusted} failures score at or above the threshold (floor \
-                     {TRUSTED_FAILURES_FLOOR})"
+                    "realism: {trusted} failures score at or above the threshold (target \
+                     {TRUSTED_FAILURES_TARGET})"
                 ));
             }
             if above < 99.0 {

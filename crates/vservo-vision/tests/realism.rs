@@ -4,11 +4,9 @@
 //! `CI=true`, where a missing bank fails.
 //!
 //! Issue 14's targets: success ≥ 99 % overall and ≥ 95 % in every condition; median |e_xy| ≤
-//! 0.15 px in every condition, ≤ 0.3 px for tilt and distortion. Every median (`mixed`'s too,
-//! since session 12: 0.105 px) and the overall success meet them and are held to them; so
-//! does every condition's success but `mixed`'s (three nuisances at once, 12 pairs), held to
-//! the floor reached (see [`MIXED_SUCCESS_FLOOR`]), so that a regression fails while the
-//! target stays visible in the printout. On the in-repository subset (one pair per condition)
+//! 0.15 px in every condition, ≤ 0.3 px for tilt and distortion. Every figure meets them and is
+//! held to them (since session 13, `mixed`'s success too: 12 of 12 once the occluded blocks are
+//! left out, `Config::occlusion_blocks`). On the in-repository subset (one pair per condition)
 //! only success is held, not the medians.
 
 use vservo_testkit::pairs as banks;
@@ -18,17 +16,13 @@ use vservo_vision::Config;
 const OVERALL_TARGET: f64 = 99.0;
 /// Issue 14's per-condition success target, %.
 const CONDITION_TARGET: f64 = 95.0;
-/// Floor of the `mixed` condition's success reached (11 of 12 = 91.7 %; target 95 %). The
-/// failure, r121 (tilt, defocus, occluder: the strongest tilt of the bank, model_rms 2.8 px,
-/// texture only on a third of the view), has 1/κ off by 1.9 %.
-const MIXED_SUCCESS_FLOOR: f64 = 91.6;
 /// Fewest pairs of a condition for its median to be held to a bound: the targets are medians
 /// over the full bank's 12 pairs per condition, not one pair's error (the in-repository subset
 /// holds one per condition, and is held to success only).
 const MEDIAN_MIN_PAIRS: usize = 5;
 
 #[test]
-fn realism_bank_success_floor_and_accuracy() {
+fn realism_bank_meets_issue_14s_success_and_accuracy_targets() {
     let Some(dir) = banks::realism_bank() else {
         return;
     };
@@ -49,23 +43,11 @@ fn realism_bank_success_floor_and_accuracy() {
         } else {
             0.15
         };
-        let success_bound = if g == "mixed" {
-            MIXED_SUCCESS_FLOOR
-        } else {
-            CONDITION_TARGET
-        };
-        let median_bound = target_px;
-        if ok < success_bound {
-            misses.push(format!("{g} success {ok:.1} % < {success_bound} %"));
+        if ok < CONDITION_TARGET {
+            misses.push(format!("{g} success {ok:.1} % < {CONDITION_TARGET} %"));
         }
-        if rows.len() >= MEDIAN_MIN_PAIRS && med > median_bound {
-            misses.push(format!("{g} median |e_xy| {med:.4} px > {median_bound} px"));
-        }
-        if ok < CONDITION_TARGET || med > target_px {
-            println!(
-                "  {g}: below issue 14's target ({CONDITION_TARGET} %, {target_px} px), held to \
-                 its floor ({success_bound} %, {median_bound} px)"
-            );
+        if rows.len() >= MEDIAN_MIN_PAIRS && med > target_px {
+            misses.push(format!("{g} median |e_xy| {med:.4} px > {target_px} px"));
         }
     }
     let ok_all = 100.0 * scored.iter().filter(|r| r.success).count() as f64 / scored.len() as f64;
@@ -86,7 +68,7 @@ fn realism_bank_success_floor_and_accuracy() {
     }
     assert!(
         misses.is_empty(),
-        "realism bank below what was reached: {}",
+        "realism bank below issue 14's targets: {}",
         misses.join("; ")
     );
 }

@@ -8,15 +8,16 @@
 //! Measured (session 10, full bank): `register` 131, `register_near` 130 of 132. The start
 //! moves the knife-edge pairs of `mixed` either way: r125 0.938 → 1.098 px (past the 1 px bound,
 //! confidence 0.77, a near miss the confidence cannot tell, like r121's), r121 1.936 → 1.740,
-//! r123 0.377 → 0.233, and r097 (tilt) 0.529 → 0.339 px; medians equal (0.0222 px). Held to
-//! that: at most one pair fewer than `register`, at most [`TRUSTED_FAILURES_FLOOR`] failures
-//! at or above the threshold (issue 14's target 0), the median no worse than `register`'s.
+//! r123 0.377 → 0.233, and r097 (tilt) 0.529 → 0.339 px; medians equal (0.0222 px). Session
+//! 13 (occluded blocks left out): both 132 of 132, no failure of `register_near` trusted.
+//! Held to: at most one pair fewer than `register` (the knife edge stays), no failure at or
+//! above the threshold (issue 14's target), the median no worse than `register`'s.
 
 use vservo_testkit::pairs::{self as banks, Pair, Scored};
 use vservo_vision::{CONFIDENCE_THRESHOLD, Config, Feature};
 
-/// Failures of `register_near` scoring at or above the threshold, at most (r121, r125).
-const TRUSTED_FAILURES_FLOOR: usize = 2;
+/// Failures of `register_near` scoring at or above the threshold, at most (issue 14's target).
+const TRUSTED_FAILURES_TARGET: usize = 0;
 /// Pairs `register_near` may lose against `register` (the knife-edge pairs; see above).
 const KNIFE_EDGE_PAIRS: usize = 1;
 
@@ -102,7 +103,7 @@ fn register_near_is_as_good_as_register_and_a_prior_never_makes_a_mismatch_trust
          {trusted_failures}",
         e_full.len(),
     );
-    if trusted_failures > TRUSTED_FAILURES_FLOOR {
+    if trusted_failures > TRUSTED_FAILURES_TARGET {
         misses.push(format!(
             "{trusted_failures} failures of register_near at or above the threshold"
         ));

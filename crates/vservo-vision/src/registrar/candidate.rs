@@ -79,6 +79,7 @@ impl Registrar {
             robust,
             photometric: self.cfg.photometric,
             margin,
+            occlusion: self.cfg.occlusion_blocks,
         };
         let (mut start, mut gain, mut offset, mut iterations) = (coarse, 1.0, 0.0, 0);
         if self.cfg.refine_coarse_iterations > 0 && self.cfg.refine_iterations > 0 {

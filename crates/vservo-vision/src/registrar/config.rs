@@ -143,6 +143,22 @@ pub struct Config {
     /// distortion pair lost), and it costs a full-resolution pass; a mask
     /// ([`Registrar::set_mask`]) is the reliable remedy.
     pub static_suppression: bool,
+    /// With [`Config::projective`], find the occluded blocks of the view once the fine level
+    /// has converged (16 px blocks of the key with signal where key and current image do not
+    /// correlate, and their neighbours: a hand, a cable, an occluder's soft edge) and refine
+    /// again without them, for up to half of [`Config::refine_iterations`] more steps (default
+    /// true). Tukey's weights reject the occluder's interior; its soft edge and the texture
+    /// around it leave residuals of a few σ that keep their weight and all pull one way.
+    ///
+    /// Measured (session 13; the realism bank and `CI=true VSERVO_BANK=../shared/bank
+    /// VSERVO_REALISM_BANK=../shared/bank-realism cargo test --release -p vservo-vision --
+    /// --nocapture`): `mixed`'s r121 (tilt, defocus and an occluder over the strongest
+    /// texture) 1.88 px and −1.90 % in scale → 0.78 px and −0.69 %, the realism bank 131 → 132
+    /// of 132, `mixed` median 0.081 → 0.098 px (every other condition's median within 0.002
+    /// px); clean bank similarity 0.0035 / 0.0176 → 0.0036 / 0.0180 px (median / p95), no block
+    /// found in 149 of its 160 pairs. r121 is near the edge of what the rule reaches: 12 px
+    /// blocks, or a signal floor of 3.5 σ instead of 2.5, leave it at −1.8 %.
+    pub occlusion_blocks: bool,
     /// Tapered fraction of the (Tukey) window of the translation POC of Algorithm 1 Step 4, in
     /// (0, 1] (default 1: the Hann window of Steps 1-2). Measured: a flat top (0.5) keeps more
     /// of what a large translation moves toward the border but lets the border's leakage in;
@@ -212,6 +228,7 @@ impl Config {
             refine_lowpass_sigma_px: 1.0,
             refine_max_move_px: 16.0,
             static_suppression: false,
+            occlusion_blocks: true,
             translation_taper: 1.0,
             candidates: 8,
             candidate_budget: 12,

@@ -356,7 +356,7 @@ impl Registrar {
             cur_half: vec![0.0; (w / 2) * (h / 2)],
             high_pass: HighPass::new(w, h),
             windowed: vec![0.0; w * h],
-            scratch: Scratch::new(w * h),
+            scratch: Scratch::new(w, h),
             key_spec: vec![Complex32::new(0.0, 0.0); spec_len],
             key_spec_t: vec![Complex32::new(0.0, 0.0); spec_len],
             key_lp_spec: vec![Complex32::new(0.0, 0.0); lp_spec_len],
