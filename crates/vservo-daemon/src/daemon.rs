@@ -23,7 +23,7 @@ use crate::status::{SnapshotBoard, Summary};
 use crate::telemetry::{TelemetrySink, TelemetryWriter};
 use crate::threads;
 use crate::ur_link;
-use crate::vision::{self, ReferenceFrames, ViewBoard, VisionShared, VisionStep};
+use crate::vision::{self, ReferenceFrames, ViewBoard, VisionInputs, VisionShared, VisionStep};
 
 /// Optional extras for [`Daemon::start`].
 #[derive(Default)]
@@ -83,8 +83,21 @@ impl Daemon {
     /// # Errors
     /// Anything that prevents a start: a file that cannot be read, a bad setting, a camera
     /// that cannot be opened, a thread that cannot be spawned.
-    pub fn start(cfg: Config, mut options: Options) -> Result<DaemonHandle, DaemonError> {
+    pub fn start(mut cfg: Config, mut options: Options) -> Result<DaemonHandle, DaemonError> {
         cfg.validate()?;
+        let inputs = VisionInputs::load(&cfg)?;
+        if let Some(fx) = inputs.fx {
+            info!(
+                fx,
+                focal_length_px = cfg.camera.focal_length_px,
+                "camera.calibration: its fx replaces camera.focal-length-px in the Jacobian and \
+                 the depth estimation"
+            );
+            cfg.camera.focal_length_px = fx;
+        }
+        if let Some(mask) = &cfg.vision.mask {
+            info!(mask = %mask.display(), "vision.mask: its pixels are ignored");
+        }
         let reference = match options.reference.take() {
             Some(r) => r,
             None => Reference::load(&cfg.reference.file)?,
@@ -107,7 +120,7 @@ impl Daemon {
                 reference.len()
             );
         }
-        let step = VisionStep::new(&cfg, reference.clone(), ref_frames)?;
+        let step = VisionStep::with_inputs(&cfg, reference.clone(), ref_frames, inputs)?;
         let core = ControlCore::new(&cfg, reference.clone())?;
         let replay = match cfg.camera.source {
             CameraSource::Replay => {

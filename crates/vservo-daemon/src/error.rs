@@ -148,6 +148,17 @@ pub enum ConfigError {
         /// The values and the bound.
         detail: String,
     },
+    /// A file named by a key exists but cannot be used: not readable, not what the key needs
+    /// (a calibration without its image size, a mask of the wrong size).
+    #[error("`{key}` = {path:?}: {message}")]
+    BadFile {
+        /// The dotted key.
+        key: String,
+        /// The path as given.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
     /// A file or device named by a key does not exist.
     #[error("`{key}` = {path:?}: no such file or directory")]
     NoSuchFile {

@@ -178,3 +178,73 @@ fn vision_step_allocates_nothing_after_start_up() {
         );
     }
 }
+
+#[test]
+fn vision_step_with_a_calibration_and_a_mask_allocates_nothing_after_start_up() {
+    // Camera frames larger than the window, through a (mild) plumb-bob lens, and a mask over
+    // one corner of the window: the undistortion fills a buffer planned at start-up.
+    let big = SIZE + 32;
+    let dir = vservo_testkit::temp_dir("zero-alloc-inputs");
+    let c = (big as f64 - 1.0) / 2.0;
+    let cal = dir.join("camera.yaml");
+    std::fs::write(
+        &cal,
+        format!(
+            "image_width: {big}\nimage_height: {big}\ncamera_matrix:\n  data: [{F_PX}, 0, {c}, 0, \
+             {F_PX}, {c}, 0, 0, 1]\ndistortion_coefficients:\n  data: [-0.05, 0.01, 0, 0, 0]\n"
+        ),
+    )
+    .unwrap();
+    let mask = dir.join("mask.png");
+    let mut m = image::GrayImage::new(SIZE as u32, SIZE as u32);
+    for y in 0..24 {
+        for x in 0..24 {
+            m.put_pixel(x, y, image::Luma([255]));
+        }
+    }
+    m.save(&mask).unwrap();
+    let mut cfg = config(&format!(
+        "[vision]\nmask = {:?}\n",
+        mask.display().to_string()
+    ));
+    cfg.camera.calibration = Some(cal);
+    let n_ref = 12;
+    let mut small = renderer(SIZE, 1.0);
+    let images = (0..n_ref)
+        .map(|i| view(&mut small, &pose(i as f64 * 0.125), SIZE))
+        .collect();
+    let frames = ReferenceFrames::new(SIZE, images).unwrap();
+    let mut step = VisionStep::new(&cfg, Arc::new(reference(n_ref, SIZE)), Some(frames)).unwrap();
+    let mut large = renderer(big, 1.0);
+    let camera_frames: Vec<(f64, Frame)> = (0..8)
+        .map(|i| {
+            let t = 0.06 + i as f64 * 0.125;
+            let frame = Frame {
+                seq: i,
+                capture_us: 1,
+                arrival_us: 1,
+                width: big,
+                height: big,
+                pixels: view(&mut large, &pose(t), big),
+            };
+            (t, frame)
+        })
+        .collect();
+    step.process(&camera_frames[0].1, camera_frames[0].0)
+        .unwrap();
+    let mut results = Vec::with_capacity(camera_frames.len());
+    let n = allocations(|| {
+        for (t, f) in &camera_frames[1..] {
+            results.push(step.process(f, *t).unwrap());
+            step.prepare(t + 0.125).unwrap();
+        }
+    });
+    assert_eq!(n, 0, "{n} allocations in {} vision steps", results.len());
+    // The frames were not undistorted by a perfect model of the renderer (it has no lens):
+    // only that they were measured, near the truth.
+    for ((t, _), m) in camera_frames[1..].iter().zip(&results) {
+        let truth = geometry::feature(&KEY, &pose(*t), F_PX);
+        let d = (m.feature.xi_xy() - truth.xi_xy()).norm();
+        assert!(d < 1.0, "t = {t}: |e_xy| {d:.3} px");
+    }
+}

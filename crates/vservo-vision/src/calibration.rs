@@ -327,21 +327,47 @@ struct RemapTap {
 /// The undistortion remap of one calibration and image size, built once: each output pixel
 /// (the ideal pinhole camera with the same intrinsics) samples the distorted frame at
 /// [`Calibration::distort`], bilinearly. Output pixels whose source is outside the frame are
-/// filled with the nearest border value, so they carry no edge into the POC.
+/// filled with the nearest border value, so they carry no edge into the POC. The output is the
+/// whole frame ([`Undistorter::new`]) or its centred window ([`Undistorter::centre_crop`]: the
+/// registration window of a larger camera frame, so that a frame costs only the window).
 #[derive(Debug, Clone)]
 pub struct Undistorter {
+    /// The distorted frames' size.
     width: usize,
     height: usize,
+    /// The output's size.
+    out_width: usize,
+    out_height: usize,
     taps: Vec<RemapTap>,
 }
 
 impl Undistorter {
-    /// Builds the table for `width x height` frames.
+    /// Builds the table for `width x height` frames, the output the whole frame.
     ///
     /// # Errors
     /// [`CalibrationError::SizeMismatch`] when the calibration names another image size.
     pub fn new(cal: &Calibration, width: usize, height: usize) -> Result<Self, CalibrationError> {
-        if cal.width.is_some_and(|w| w != width) || cal.height.is_some_and(|h| h != height) {
+        Self::centre_crop(cal, width, height, width, height)
+    }
+
+    /// Builds the table for `width x height` frames, the output the centred `out_width x
+    /// out_height` window of the undistorted frame (the window `ImageView::centre_crop` takes).
+    ///
+    /// # Errors
+    /// [`CalibrationError::SizeMismatch`] when the calibration names another image size or the
+    /// window is larger than the frame.
+    pub fn centre_crop(
+        cal: &Calibration,
+        width: usize,
+        height: usize,
+        out_width: usize,
+        out_height: usize,
+    ) -> Result<Self, CalibrationError> {
+        if cal.width.is_some_and(|w| w != width)
+            || cal.height.is_some_and(|h| h != height)
+            || out_width > width
+            || out_height > height
+        {
             return Err(CalibrationError::SizeMismatch {
                 cal_width: cal.width.unwrap_or(width),
                 cal_height: cal.height.unwrap_or(height),
@@ -349,9 +375,10 @@ impl Undistorter {
                 height,
             });
         }
-        let mut taps = Vec::with_capacity(width * height);
-        for y in 0..height {
-            for x in 0..width {
+        let (x0, y0) = ((width - out_width) / 2, (height - out_height) / 2);
+        let mut taps = Vec::with_capacity(out_width * out_height);
+        for y in y0..y0 + out_height {
+            for x in x0..x0 + out_width {
                 let (sx, sy) = cal.distort(x as f64, y as f64);
                 // Clamp to the frame: outside pixels take the border value.
                 let sx = sx.clamp(0.0, (width - 1) as f64);
@@ -368,17 +395,30 @@ impl Undistorter {
         Ok(Self {
             width,
             height,
+            out_width,
+            out_height,
             taps,
         })
     }
 
-    /// Undistorts `src` into `dst` (`width * height` bytes, row-major). Allocates nothing.
+    /// The distorted frames' size this table was built for.
+    pub fn frame_size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    /// Undistorts `src` into `dst` (the output's `out_width * out_height` bytes, row-major).
+    /// Allocates nothing.
     ///
     /// # Errors
     /// [`CalibrationError::SizeMismatch`] when `src` or `dst` does not have the planned size.
     pub fn undistort(&self, src: &ImageView<'_>, dst: &mut [u8]) -> Result<(), CalibrationError> {
         let (w, h) = (self.width, self.height);
-        if src.width() != w || src.height() != h || dst.len() != w * h || w < 2 || h < 2 {
+        if src.width() != w
+            || src.height() != h
+            || dst.len() != self.out_width * self.out_height
+            || w < 2
+            || h < 2
+        {
             return Err(CalibrationError::SizeMismatch {
                 cal_width: w,
                 cal_height: h,
@@ -487,5 +527,36 @@ k: [520.0, 0.0, 319.5, 0.0, 525.0, 239.5, 0.0, 0.0, 1.0]
         und.undistort(&ImageView::new(w, h, &src).expect("view"), &mut dst)
             .expect("undistort");
         assert_eq!(src, dst);
+    }
+
+    #[test]
+    fn the_centre_crop_table_gives_the_centre_of_the_whole_frames_undistortion() {
+        let cal = Calibration::from_yaml(OPENCV).expect("parse");
+        let (w, h, n) = (640usize, 480usize, 256usize);
+        let src: Vec<u8> = (0..w * h)
+            .map(|i| ((i % w) * 3 + (i / w) * 5 + (i * 7919) % 13) as u8)
+            .collect();
+        let view = ImageView::new(w, h, &src).expect("view");
+        let mut whole = vec![0u8; w * h];
+        Undistorter::new(&cal, w, h)
+            .expect("table")
+            .undistort(&view, &mut whole)
+            .expect("undistort");
+        let crop = Undistorter::centre_crop(&cal, w, h, n, n).expect("table");
+        assert_eq!(crop.frame_size(), (w, h));
+        let mut out = vec![0u8; n * n];
+        crop.undistort(&view, &mut out).expect("undistort");
+        let whole = ImageView::new(w, h, &whole).expect("view");
+        let centre = whole.centre_crop(n, n).expect("crop");
+        for r in 0..n {
+            assert_eq!(&out[r * n..(r + 1) * n], centre.row(r), "row {r}");
+        }
+        // A window larger than the frame, a frame of another size, a wrong output length.
+        assert!(Undistorter::centre_crop(&cal, w, h, w + 1, n).is_err());
+        assert!(
+            crop.undistort(&whole.centre_crop(n, n).expect("crop"), &mut out)
+                .is_err()
+        );
+        assert!(crop.undistort(&view, &mut vec![0u8; n]).is_err());
     }
 }

@@ -114,6 +114,12 @@ pub struct CameraConfig {
     pub capture_width_px: u32,
     /// `v4l2`: capture height, px. Default 480.
     pub capture_height_px: u32,
+    /// Camera calibration: an OpenCV or ROS `camera_info` YAML (fx, fy, cx, cy, plumb-bob
+    /// k1, k2, p1, p2, k3, and the image size it was made at). When set, every frame's
+    /// registration window is undistorted through a remap table built at start-up, and its
+    /// fx replaces `camera.focal-length-px` in the image Jacobian and the depth estimation.
+    /// Frames of another size than the calibration's are bad frames. Default none.
+    pub calibration: Option<PathBuf>,
 }
 
 impl Default for CameraConfig {
@@ -129,6 +135,7 @@ impl Default for CameraConfig {
             pixel_format: PixelFormat::Yuyv,
             capture_width_px: 640,
             capture_height_px: 480,
+            calibration: None,
         }
     }
 }
@@ -160,6 +167,13 @@ pub struct VisionConfig {
     /// much slower (an overload test: frames are skipped and counted, the control thread keeps
     /// its rate). Never set it on a robot. Default 0.
     pub extra_delay_s: f64,
+    /// Pixels to ignore (a gripper, a cable fixed in the view): a gray image where a value
+    /// other than 0 marks a pixel to ignore, drawn on the camera's frames (their size, or the
+    /// registration size; undistorted with `camera.calibration` when it has the frame's
+    /// size, then centre-cropped like the frames). Used by the POC windowing and the
+    /// refinement of every registration, in the reference frames and the camera's alike.
+    /// Default none.
+    pub mask: Option<PathBuf>,
 }
 
 impl Default for VisionConfig {
@@ -171,6 +185,7 @@ impl Default for VisionConfig {
             refine_iterations: 3,
             warm_start: true,
             extra_delay_s: 0.0,
+            mask: None,
         }
     }
 }

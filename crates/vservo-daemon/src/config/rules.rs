@@ -629,6 +629,12 @@ impl Config {
             CameraSource::V4l2 => need("camera.device", &self.camera.device)?,
             CameraSource::Sim => {}
         }
+        if let Some(p) = &self.camera.calibration {
+            need("camera.calibration", p)?;
+        }
+        if let Some(p) = &self.vision.mask {
+            need("vision.mask", p)?;
+        }
         if let Some(p) = &self.telemetry.path {
             let dir = p.parent().filter(|d| !d.as_os_str().is_empty());
             if let Some(dir) = dir {

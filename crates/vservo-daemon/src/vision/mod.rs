@@ -62,19 +62,21 @@ use std::time::Duration;
 use crossbeam_channel::{Receiver, Sender};
 use vservo_control::{Feature, unwrap_near};
 use vservo_reference::Reference;
-use vservo_vision::{CONFIDENCE_THRESHOLD, Config as RegConfig, ImageView, Registrar};
+use vservo_vision::{CONFIDENCE_THRESHOLD, Config as RegConfig, ImageView, Registrar, Undistorter};
 
 use crate::camera::Frame;
 use crate::config::Config;
 use crate::control::Measurement;
-use crate::error::DaemonError;
+use crate::error::{ConfigError, DaemonError};
 use crate::threads;
 
 mod frames;
+mod inputs;
 mod thread;
 mod view;
 
 pub use frames::ReferenceFrames;
+pub use inputs::VisionInputs;
 pub use thread::VisionShared;
 pub(crate) use thread::spawn;
 pub use view::{VIEW_BUFFERS, View, ViewBoard};
@@ -144,6 +146,8 @@ pub struct VisionStep {
     tracking: Option<(Feature, u64)>,
     /// Frames whose measurement came from a warm start (no fallback).
     warm_starts: u64,
+    /// `camera.calibration`: the registration window's remap table and the window it fills.
+    undistort: Option<(Undistorter, Vec<u8>)>,
 }
 
 impl std::fmt::Debug for VisionStep {
@@ -170,11 +174,39 @@ impl VisionStep {
         reference: Arc<Reference>,
         frames: Option<ReferenceFrames>,
     ) -> Result<Self, DaemonError> {
+        Self::with_inputs(cfg, reference, frames, VisionInputs::load(cfg)?)
+    }
+
+    /// As [`VisionStep::new`], with `camera.calibration` and `vision.mask` already read
+    /// ([`VisionInputs::load`]): every registrar ignores the mask's pixels, and every frame's
+    /// registration window is undistorted with the calibration.
+    ///
+    /// # Errors
+    /// As [`VisionStep::new`]; [`ConfigError::BadFile`] for a mask that leaves too little of
+    /// the view.
+    pub fn with_inputs(
+        cfg: &Config,
+        reference: Arc<Reference>,
+        frames: Option<ReferenceFrames>,
+        inputs: VisionInputs,
+    ) -> Result<Self, DaemonError> {
         let n = cfg.camera.size_px;
         let mut rc = RegConfig::new(n, n);
         rc.refine_iterations = cfg.vision.refine_iterations;
-        let mut key = Registrar::new(rc.clone())?;
-        let relay = Registrar::new(rc.clone())?;
+        let plan = || -> Result<Registrar, DaemonError> {
+            let mut r = Registrar::new(rc.clone())?;
+            if let (Some(mask), Some(path)) = (&inputs.mask, &cfg.vision.mask) {
+                r.set_mask(Some(&ImageView::new(n, n, mask)?))
+                    .map_err(|e| ConfigError::BadFile {
+                        key: "vision.mask".into(),
+                        path: path.display().to_string(),
+                        message: e.to_string(),
+                    })?;
+            }
+            Ok(r)
+        };
+        let mut key = plan()?;
+        let relay = plan()?;
         let mut key_image = vec![0; n * n];
         // Frame 0 is the key frame whether or not the relays are used.
         if let Some(fr) = &frames {
@@ -187,7 +219,7 @@ impl VisionStep {
         let spares = if frames.is_some() { PREPARED_FRAMES } else { 0 };
         let mut idle = Vec::with_capacity(PREPARED_FRAMES);
         for _ in 0..spares {
-            idle.push(Registrar::new(rc.clone())?);
+            idle.push(plan()?);
         }
         Ok(Self {
             reference,
@@ -212,6 +244,7 @@ impl VisionStep {
             warm_start: cfg.vision.warm_start,
             tracking: None,
             warm_starts: 0,
+            undistort: inputs.undistort.map(|t| (t, vec![0; n * n])),
         })
     }
 
@@ -265,7 +298,8 @@ impl VisionStep {
         if self.key.has_key() {
             return Ok(false);
         }
-        let view = self.crop(frame)?;
+        undistort_frame(&mut self.undistort, frame)?;
+        let view = window(&self.undistort, self.size, frame)?;
         self.key.set_key(&view)?;
         for r in 0..self.size {
             self.key_image[r * self.size..(r + 1) * self.size].copy_from_slice(view.row(r));
@@ -283,9 +317,10 @@ impl VisionStep {
         }
     }
 
-    fn crop<'a>(&self, frame: &'a Frame) -> Result<ImageView<'a>, DaemonError> {
-        let full = ImageView::new(frame.width, frame.height, &frame.pixels)?;
-        Ok(full.centre_crop(self.size, self.size)?)
+    /// The registration window of the frame last processed: its centre crop, or with a
+    /// calibration its undistorted window.
+    fn crop<'a>(&'a self, frame: &'a Frame) -> Result<ImageView<'a>, DaemonError> {
+        window(&self.undistort, self.size, frame)
     }
 
     /// The reference frame a capture at reference time `t_s` is registered against: the one
@@ -541,7 +576,8 @@ impl VisionStep {
         if j != 0 {
             self.use_relay(j)?;
         }
-        let view = self.crop(frame)?;
+        undistort_frame(&mut self.undistort, frame)?;
+        let view = window(&self.undistort, self.size, frame)?;
         let samples = self.reference.samples();
         let at_capture = self.reference.evaluate(t_s).xi;
         // The prior of a warm start: the last tracking error carried to this capture's ξ_ref,
@@ -617,5 +653,39 @@ impl VisionStep {
     #[must_use]
     pub fn late_key_sets(&self) -> u64 {
         self.late_key_sets
+    }
+}
+
+/// With a calibration, undistorts `frame`'s registration window into the buffer. Allocates
+/// nothing.
+fn undistort_frame(
+    undistort: &mut Option<(Undistorter, Vec<u8>)>,
+    frame: &Frame,
+) -> Result<(), DaemonError> {
+    if let Some((table, window)) = undistort {
+        let full = ImageView::new(frame.width, frame.height, &frame.pixels)?;
+        table.undistort(&full, window).map_err(|e| {
+            DaemonError::Camera(format!(
+                "frame {} ({}x{}) cannot be undistorted: {e}",
+                frame.seq, frame.width, frame.height
+            ))
+        })?;
+    }
+    Ok(())
+}
+
+/// The registration window of `frame`: the undistorted window (filled by
+/// [`undistort_frame`]) with a calibration, its centre crop without.
+fn window<'a>(
+    undistort: &'a Option<(Undistorter, Vec<u8>)>,
+    size: usize,
+    frame: &'a Frame,
+) -> Result<ImageView<'a>, DaemonError> {
+    match undistort {
+        Some((_, window)) => Ok(ImageView::new(size, size, window)?),
+        None => {
+            let full = ImageView::new(frame.width, frame.height, &frame.pixels)?;
+            Ok(full.centre_crop(size, size)?)
+        }
     }
 }

@@ -191,6 +191,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.link.key_file = Some(path);
     }
     cfg.check_files().map_err(BadConfig)?;
+    // The calibration and the mask are read here too, so that `--check` finds a bad one.
+    vservo_daemon::vision::VisionInputs::load(&cfg).map_err(BadConfig)?;
     let notifier = match Notifier::from_env() {
         Ok(n) => n.map(Arc::new),
         Err(e) => {

@@ -1,0 +1,260 @@
+//! The vision inputs of the configuration (issue 14): `camera.calibration` undistorts every
+//! frame's registration window before it is registered (frames of a plumb-bob lens measure
+//! as the ideal camera's would), its fx is the focal length used; `vision.mask` reaches every
+//! registrar; a bad file of either is a start-up error naming the key and the file, and a
+//! frame the calibration does not fit is a bad frame, not a panic.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use sim_robot::render::{Camera, Renderer, Texture};
+use vservo_control::geometry;
+use vservo_daemon::Config;
+use vservo_daemon::camera::Frame;
+use vservo_daemon::error::{ConfigError, DaemonError};
+use vservo_daemon::vision::{ReferenceFrames, VisionInputs, VisionStep};
+use vservo_vision::Calibration;
+
+mod common;
+use common::{F_PX, KEY, pose, reference, renderer, view, wire};
+
+/// The registration window, and the camera's frames (larger: the window is their centre).
+const SIZE: usize = 128;
+const W: usize = 176;
+const H: usize = 144;
+
+/// The test camera's calibration as OpenCV writes it: the ideal camera is sim-robot's
+/// (fx = fy = F_PX, the principal point at the frame's centre), seen through a barrel lens.
+fn yaml() -> String {
+    format!(
+        "%YAML:1.0\n---\nimage_width: {W}\nimage_height: {H}\ncamera_matrix: !!opencv-matrix\n   \
+         rows: 3\n   cols: 3\n   dt: d\n   data: [ {F_PX}, 0., {cx}, 0., {F_PX}, {cy}, 0., 0., 1. ]\n\
+         distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   \
+         data: [ -0.30, 0.09, 1.0e-03, -1.5e-03, 0. ]\n",
+        cx = (W as f64 - 1.0) / 2.0,
+        cy = (H as f64 - 1.0) / 2.0,
+    )
+}
+
+fn config(extra: &str) -> Config {
+    Config::parse(
+        &format!("[reference]\nfile = \"r.csv\"\n[camera]\nsize-px = {SIZE}\n{extra}"),
+        "test",
+    )
+    .unwrap()
+}
+
+/// The camera's `W x H` frame at pose `p` through the lens: distorted pixel `p_d` shows the
+/// ideal image at `p` with `distort(p) = p_d` (fixed-point iteration, as OpenCV's
+/// undistortPoints), sampled bilinearly.
+fn distorted_frame(ideal: &mut Renderer, cal: &Calibration, p: &vservo_control::Pose) -> Vec<u8> {
+    let mut img = vec![0u8; W * H];
+    ideal.render(&wire(p), &mut img);
+    let at = |x: f64, y: f64| {
+        let (x, y) = (x.clamp(0.0, (W - 1) as f64), y.clamp(0.0, (H - 1) as f64));
+        let (ix, iy) = ((x as usize).min(W - 2), (y as usize).min(H - 2));
+        let (tx, ty) = (x - ix as f64, y - iy as f64);
+        let v = |c: usize, r: usize| f64::from(img[r * W + c]);
+        let top = v(ix, iy) + tx * (v(ix + 1, iy) - v(ix, iy));
+        let bot = v(ix, iy + 1) + tx * (v(ix + 1, iy + 1) - v(ix, iy + 1));
+        top + ty * (bot - top)
+    };
+    let mut out = vec![0u8; W * H];
+    for r in 0..H {
+        for c in 0..W {
+            let (tu, tv) = (c as f64, r as f64);
+            let (mut u, mut v) = (tu, tv);
+            for _ in 0..30 {
+                let (du, dv) = cal.distort(u, v);
+                u -= du - tu;
+                v -= dv - tv;
+            }
+            out[r * W + c] = at(u, v).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+fn frame(seq: u64, width: usize, height: usize, pixels: Vec<u8>) -> Frame {
+    Frame {
+        seq,
+        capture_us: 1,
+        arrival_us: 1,
+        width,
+        height,
+        pixels,
+    }
+}
+
+/// The largest |ξxy| (px) and 1/κ (%) errors of `step` over camera frames at reference
+/// times between the reference frames.
+fn worst_error(step: &mut VisionStep, frames: &[(f64, Frame)]) -> (f64, f64) {
+    frames
+        .iter()
+        .map(|(t, f)| {
+            let m = step.process(f, *t).expect("registered");
+            let truth = geometry::feature(&KEY, &pose(*t), F_PX);
+            (
+                (m.feature.xi_xy() - truth.xi_xy()).norm(),
+                100.0 * (m.feature.inv_kappa() / truth.inv_kappa() - 1.0).abs(),
+            )
+        })
+        .fold((0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
+}
+
+#[test]
+fn a_calibrated_cameras_frames_are_undistorted_before_registration() {
+    let dir = vservo_testkit::temp_dir("calibration");
+    let cal_path = write(&dir, "camera.yaml", &yaml());
+    let cal = Calibration::from_yaml(&yaml()).unwrap();
+    // The reference frames are the ideal camera's (extracted from an undistorted video).
+    let n_ref = 8;
+    let mut ideal_small = renderer(SIZE, 1.0);
+    let images = (0..n_ref)
+        .map(|i| view(&mut ideal_small, &pose(i as f64 * 0.125), SIZE))
+        .collect::<Vec<_>>();
+    let mut ideal = Renderer::new(
+        Camera {
+            width: W,
+            height: H,
+            focal_px: F_PX,
+            supersample: 1,
+            noise_sigma: 1.0,
+        },
+        Texture::procedural(7),
+        2,
+    );
+    let frames: Vec<(f64, Frame)> = (0..6)
+        .map(|i| {
+            let t = 0.06 + i as f64 * 0.125;
+            (
+                t,
+                frame(i, W, H, distorted_frame(&mut ideal, &cal, &pose(t))),
+            )
+        })
+        .collect();
+    let run = |extra: &str| {
+        let cfg = config(extra);
+        let inputs = VisionInputs::load(&cfg).unwrap();
+        let fx = inputs.fx;
+        let refs = ReferenceFrames::new(SIZE, images.clone()).unwrap();
+        let mut step =
+            VisionStep::with_inputs(&cfg, Arc::new(reference(n_ref, SIZE)), Some(refs), inputs)
+                .unwrap();
+        (worst_error(&mut step, &frames), fx, step)
+    };
+    let (calibrated, fx, mut step) = run(&format!("calibration = {cal_path:?}\n"));
+    let (raw, no_fx, _) = run("");
+    println!(
+        "worst |e_xy|, |e_scale|: calibrated {:.3} px, {:.3} %; the distorted crop {:.3} px, \
+         {:.3} %",
+        calibrated.0, calibrated.1, raw.0, raw.1
+    );
+    assert_eq!(fx, Some(F_PX));
+    assert_eq!(no_fx, None);
+    assert!(
+        calibrated.0 < 0.1 && calibrated.1 < 0.05,
+        "calibrated frames off by {calibrated:?}"
+    );
+    // The barrel lens shrinks the view toward its border: a scale error without the table.
+    assert!(
+        raw.1 > 3.0 * calibrated.1 && raw.1 > 0.1,
+        "the lens should matter: {raw:?} without the calibration"
+    );
+    // A frame of another size than the calibration's is a bad frame (the vision thread turns
+    // it into a NaN measurement, which stops the robot), and the next good one measures.
+    let wrong = frame(99, W - 2, H, vec![128; (W - 2) * H]);
+    let e = step.process(&wrong, 0.3).unwrap_err();
+    assert!(matches!(e, DaemonError::Camera(_)), "{e}");
+    assert!(e.to_string().contains("174x144"), "{e}");
+    assert!(worst_error(&mut step, &frames[..1]).0 < 0.1);
+}
+
+#[test]
+fn bad_calibration_and_mask_files_are_start_up_errors_naming_them() {
+    let dir = vservo_testkit::temp_dir("vision-inputs");
+    let load = |extra: &str| VisionInputs::load(&config(extra)).map(|_| ()).unwrap_err();
+    let says = |e: &ConfigError, key: &str, what: &str| {
+        let s = e.to_string();
+        assert!(
+            matches!(e, ConfigError::BadFile { .. }) && s.contains(key) && s.contains(what),
+            "{s}"
+        );
+    };
+    // A calibration without its image size (the remap table is built before the first frame),
+    // one that is not a calibration, one for frames smaller than the window.
+    let no_size = yaml()
+        .lines()
+        .filter(|l| !l.starts_with("image_"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let p = write(&dir, "no-size.yaml", &no_size);
+    says(
+        &load(&format!("calibration = {p:?}\n")),
+        "camera.calibration",
+        "image size",
+    );
+    let p = write(&dir, "garbage.yaml", "not: a calibration\n");
+    says(
+        &load(&format!("calibration = {p:?}\n")),
+        "camera.calibration",
+        "garbage.yaml",
+    );
+    let small = yaml()
+        .replace(&format!("image_width: {W}"), "image_width: 100")
+        .replace(&format!("image_height: {H}"), "image_height: 100");
+    let p = write(&dir, "small.yaml", &small);
+    says(
+        &load(&format!("calibration = {p:?}\n")),
+        "camera.calibration",
+        "smaller",
+    );
+    // A mask that is not an image, one smaller than the window.
+    let p = write(&dir, "mask.png", "not a png");
+    says(
+        &load(&format!("[vision]\nmask = {p:?}\n")),
+        "vision.mask",
+        "not a readable image",
+    );
+    let small = dir.join("small.png");
+    image::GrayImage::new(64, 64).save(&small).unwrap();
+    says(
+        &load(&format!(
+            "[vision]\nmask = {:?}\n",
+            small.display().to_string()
+        )),
+        "vision.mask",
+        "smaller than the registration window",
+    );
+    // A mask that leaves less than a quarter of the view: refused when the registrars are
+    // planned, so it did reach them.
+    let full = dir.join("full.png");
+    image::GrayImage::from_pixel(SIZE as u32, SIZE as u32, image::Luma([255]))
+        .save(&full)
+        .unwrap();
+    let cfg = config(&format!(
+        "[vision]\nmask = {:?}\n",
+        full.display().to_string()
+    ));
+    let e = VisionStep::new(&cfg, Arc::new(reference(4, SIZE)), None).unwrap_err();
+    assert!(
+        matches!(&e, DaemonError::Config(ConfigError::BadFile { key, .. }) if key == "vision.mask"),
+        "{e}"
+    );
+    // A missing file is found by the file check (`vservo run --check`) first.
+    let r = write(&dir, "r.csv", "");
+    let cfg = Config::parse(
+        &format!("[reference]\nfile = {r:?}\n[vision]\nmask = \"/nonexistent/mask.png\"\n"),
+        "test",
+    )
+    .unwrap();
+    assert!(
+        matches!(cfg.check_files(), Err(ConfigError::NoSuchFile { key, .. }) if key == "vision.mask")
+    );
+}
