@@ -32,6 +32,7 @@ pub mod alloc;
 pub mod analysis;
 mod bins;
 mod config;
+pub mod lens;
 pub mod model;
 pub mod pairs;
 pub mod probe;

@@ -13,6 +13,7 @@ use vservo_daemon::Config;
 use vservo_daemon::camera::Frame;
 use vservo_daemon::error::{ConfigError, DaemonError};
 use vservo_daemon::vision::{ReferenceFrames, VisionInputs, VisionStep};
+use vservo_testkit::lens::{opencv_yaml, through_lens};
 use vservo_vision::Calibration;
 
 mod common;
@@ -26,14 +27,7 @@ const H: usize = 144;
 /// The test camera's calibration as OpenCV writes it: the ideal camera is sim-robot's
 /// (fx = fy = F_PX, the principal point at the frame's centre), seen through a barrel lens.
 fn yaml() -> String {
-    format!(
-        "%YAML:1.0\n---\nimage_width: {W}\nimage_height: {H}\ncamera_matrix: !!opencv-matrix\n   \
-         rows: 3\n   cols: 3\n   dt: d\n   data: [ {F_PX}, 0., {cx}, 0., {F_PX}, {cy}, 0., 0., 1. ]\n\
-         distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n   \
-         data: [ -0.30, 0.09, 1.0e-03, -1.5e-03, 0. ]\n",
-        cx = (W as f64 - 1.0) / 2.0,
-        cy = (H as f64 - 1.0) / 2.0,
-    )
+    opencv_yaml(W, H, F_PX, [-0.30, 0.09, 1.0e-03, -1.5e-03, 0.0])
 }
 
 fn config(extra: &str) -> Config {
@@ -44,35 +38,11 @@ fn config(extra: &str) -> Config {
     .unwrap()
 }
 
-/// The camera's `W x H` frame at pose `p` through the lens: distorted pixel `p_d` shows the
-/// ideal image at `p` with `distort(p) = p_d` (fixed-point iteration, as OpenCV's
-/// undistortPoints), sampled bilinearly.
+/// The camera's `W x H` frame at pose `p` through the lens.
 fn distorted_frame(ideal: &mut Renderer, cal: &Calibration, p: &vservo_control::Pose) -> Vec<u8> {
     let mut img = vec![0u8; W * H];
     ideal.render(&wire(p), &mut img);
-    let at = |x: f64, y: f64| {
-        let (x, y) = (x.clamp(0.0, (W - 1) as f64), y.clamp(0.0, (H - 1) as f64));
-        let (ix, iy) = ((x as usize).min(W - 2), (y as usize).min(H - 2));
-        let (tx, ty) = (x - ix as f64, y - iy as f64);
-        let v = |c: usize, r: usize| f64::from(img[r * W + c]);
-        let top = v(ix, iy) + tx * (v(ix + 1, iy) - v(ix, iy));
-        let bot = v(ix, iy + 1) + tx * (v(ix + 1, iy + 1) - v(ix, iy + 1));
-        top + ty * (bot - top)
-    };
-    let mut out = vec![0u8; W * H];
-    for r in 0..H {
-        for c in 0..W {
-            let (tu, tv) = (c as f64, r as f64);
-            let (mut u, mut v) = (tu, tv);
-            for _ in 0..30 {
-                let (du, dv) = cal.distort(u, v);
-                u -= du - tu;
-                v -= dv - tv;
-            }
-            out[r * W + c] = at(u, v).round().clamp(0.0, 255.0) as u8;
-        }
-    }
-    out
+    through_lens(&img, W, H, cal)
 }
 
 fn frame(seq: u64, width: usize, height: usize, pixels: Vec<u8>) -> Frame {

@@ -167,6 +167,16 @@ pub enum ReferenceError {
         /// Its value.
         value: String,
     },
+    /// The calibration does not fit the frames (another image size).
+    #[error("{}: frame {index}: {source}", path.display())]
+    Calibration {
+        /// The frame's file or the video (empty when frames were pushed by hand).
+        path: PathBuf,
+        /// 0-based frame index.
+        index: usize,
+        /// The calibration's complaint.
+        source: vservo_vision::CalibrationError,
+    },
     /// Registration failed for a reason other than a low peak (e.g. a textureless frame).
     #[error("{}: frame {index}: {source}", path.display())]
     Vision {
@@ -190,6 +200,7 @@ impl ReferenceError {
             | Self::NoFrames { path }
             | Self::Unregistrable { path, .. }
             | Self::Vision { path, .. }
+            | Self::Calibration { path, .. }
                 if path.as_os_str().is_empty() =>
             {
                 *path = file.to_path_buf();

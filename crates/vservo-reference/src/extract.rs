@@ -1,7 +1,7 @@
 //! The extraction itself: key frame, relay images and composition (paper §3.2, §3.3).
 
 use vservo_control::{Feature, unwrap_near};
-use vservo_vision::{ImageView, Registrar, Registration};
+use vservo_vision::{ImageView, Registrar, Registration, Undistorter};
 
 use crate::ReferenceError;
 use crate::file::{Metadata, Reference, Sample};
@@ -68,6 +68,11 @@ pub struct ExtractConfig {
     pub warm_start: bool,
     /// Registration settings; their size is overwritten by `size`.
     pub registration: vservo_vision::Config,
+    /// The camera's calibration (default none): each frame's registration window is
+    /// undistorted through a remap table built at the first frame (which must have the
+    /// calibration's size, when it names one), and fx is the reference's focal length unless
+    /// `focal_px` is given.
+    pub calibration: Option<vservo_vision::Calibration>,
 }
 
 impl ExtractConfig {
@@ -87,6 +92,7 @@ impl ExtractConfig {
             skip_bad: false,
             warm_start: true,
             registration: vservo_vision::Config::new(size, size),
+            calibration: None,
         }
     }
 
@@ -198,6 +204,9 @@ pub struct Extractor {
     registrations: usize,
     warm_starts: usize,
     frame_size: Option<(usize, usize)>,
+    /// The registration window's undistortion ([`ExtractConfig::calibration`]), built at the
+    /// first frame.
+    undistort: Option<Undistorter>,
 }
 
 impl std::fmt::Debug for Extractor {
@@ -244,6 +253,7 @@ impl Extractor {
             registrations: 0,
             warm_starts: 0,
             frame_size: None,
+            undistort: None,
         })
     }
 
@@ -299,9 +309,24 @@ impl Extractor {
             index,
             source,
         };
-        let crop = frame.centre_crop(n, n).map_err(vision)?;
-        for r in 0..n {
-            self.cur[r * n..(r + 1) * n].copy_from_slice(crop.row(r));
+        let calibration = |source| ReferenceError::Calibration {
+            path: Default::default(),
+            index,
+            source,
+        };
+        if self.undistort.is_none()
+            && let Some(cal) = &self.cfg.calibration
+        {
+            self.undistort = Some(Undistorter::centre_crop(cal, w, h, n, n).map_err(calibration)?);
+        }
+        match &self.undistort {
+            Some(table) => table.undistort(frame, &mut self.cur).map_err(calibration)?,
+            None => {
+                let crop = frame.centre_crop(n, n).map_err(vision)?;
+                for r in 0..n {
+                    self.cur[r * n..(r + 1) * n].copy_from_slice(crop.row(r));
+                }
+            }
         }
         if index == 0 {
             let view = ImageView::new(n, n, &self.cur).map_err(vision)?;
@@ -497,7 +522,10 @@ impl Extractor {
             })
             .collect();
         let mut meta = Metadata::new(self.cfg.size, self.cfg.size, self.cfg.period_s);
-        meta.focal_px = self.cfg.focal_px;
+        meta.focal_px = self
+            .cfg
+            .focal_px
+            .or(self.cfg.calibration.as_ref().map(|c| c.fx));
         meta.filter = self.cfg.filter;
         meta.source = source;
         meta.extra.push((

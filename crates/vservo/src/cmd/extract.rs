@@ -54,6 +54,11 @@ pub struct Args {
     /// Camera focal length in pixels, (0, 1e6], stored in the reference's metadata.
     #[arg(long, value_parser = positive_up_to(1e6))]
     pub focal_px: Option<f64>,
+    /// Camera calibration (OpenCV or ROS camera_info YAML: fx, fy, cx, cy and plumb-bob
+    /// distortion): every frame's registration window is undistorted before registration,
+    /// and fx is the focal length stored unless --focal-px is given.
+    #[arg(long, value_name = "YAML")]
+    pub calibration: Option<PathBuf>,
     /// Interpolate unregistrable frames (marked in the file) instead of failing.
     #[arg(long)]
     pub skip_bad: bool,
@@ -99,6 +104,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.filter = args.filter.or(file.filter).unwrap_or_else(Filter::paper);
     cfg.focal_px = args.focal_px.or(file.focal_length_px);
     cfg.skip_bad = args.skip_bad || file.skip_bad.unwrap_or(false);
+    cfg.calibration = args
+        .calibration
+        .as_deref()
+        .map(super::register::load_calibration)
+        .transpose()?;
     cfg.warm_start = !args.no_warm_start && file.warm_start.unwrap_or(true);
 
     let bar = if std::io::stderr().is_terminal() {
