@@ -62,7 +62,7 @@ fn a_video_through_a_calibrated_lens_extracts_the_ideal_cameras_reference() {
             through_lens(&img, W, H, &cal)
         })
         .collect();
-    let (xy, scale, focal) = extract(&frames, Some(cal.clone())).unwrap();
+    let (xy, scale, focal) = extract(&frames, Some(cal)).unwrap();
     let (raw_xy, raw_scale, raw_focal) = extract(&frames, None).unwrap();
     println!(
         "worst |e_xy|, |e_scale|: calibrated {xy:.3} px, {scale:.3} %; uncalibrated {raw_xy:.3} \
