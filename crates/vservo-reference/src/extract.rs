@@ -179,6 +179,13 @@ pub struct Extraction {
     pub registrations: usize,
     /// Of those, the ones kept from the warm start's prior ([`ExtractConfig::warm_start`]).
     pub warm_starts: usize,
+    /// The camera's tilt off the plane normal, degrees (`vservo_vision::Registration::
+    /// mount_tilt_deg`): the median over the confident registrations whose motion shows it;
+    /// `None` without a focal length ([`ExtractConfig::focal_px`] or a calibration) or when no
+    /// registration showed one. The 4-DOF control assumes none.
+    pub mount_tilt_deg: Option<f64>,
+    /// Registrations the tilt's median is taken over.
+    pub tilt_estimates: usize,
 }
 
 /// Streaming extractor: feed frames in order with [`Extractor::push`], then
@@ -207,6 +214,8 @@ pub struct Extractor {
     /// The registration window's undistortion ([`ExtractConfig::calibration`]), built at the
     /// first frame.
     undistort: Option<Undistorter>,
+    /// The mount tilt estimated from each confident registration that shows one, degrees.
+    tilts: Vec<f64>,
 }
 
 impl std::fmt::Debug for Extractor {
@@ -254,6 +263,7 @@ impl Extractor {
             warm_starts: 0,
             frame_size: None,
             undistort: None,
+            tilts: Vec::new(),
         })
     }
 
@@ -339,6 +349,7 @@ impl Extractor {
 
         let prior = self.prior();
         let first = self.register_cur(index, prior)?;
+        let mut used = first;
         let mut chosen = (self.compose(first), first.peak, first.confidence);
         let mut reason = None;
         if first.peak < self.cfg.relay_threshold {
@@ -365,6 +376,7 @@ impl Extractor {
                 self.anchor = prev;
                 self.anchor_xi = relay_xi;
                 let second = self.register_cur(index, prior)?;
+                used = second;
                 chosen = (self.compose(second), second.peak, second.confidence);
             }
         }
@@ -389,9 +401,19 @@ impl Extractor {
         if confidence >= self.cfg.relay_confidence {
             std::mem::swap(&mut self.prev, &mut self.cur);
             self.prev_index = Some(index);
+            if let Some(t) = self.focal_px().and_then(|f| used.mount_tilt_deg(n, n, f)) {
+                self.tilts.push(t);
+            }
         }
         self.record(xi, peak, confidence, self.anchor, false);
         Ok(xi)
+    }
+
+    /// The focal length: [`ExtractConfig::focal_px`], else the calibration's fx.
+    fn focal_px(&self) -> Option<f64> {
+        self.cfg
+            .focal_px
+            .or(self.cfg.calibration.as_ref().map(|c| c.fx))
     }
 
     /// Registers the current crop against the key/relay; from `prior` (key←current) when given.
@@ -542,12 +564,24 @@ impl Extractor {
         meta.extra
             .push(("relay_frames".into(), relay_list.join(",")));
         let reference = Reference::new(meta, samples)?;
+        let tilt_estimates = self.tilts.len();
+        let mount_tilt_deg = (tilt_estimates > 0).then(|| {
+            self.tilts.sort_by(f64::total_cmp);
+            let k = tilt_estimates / 2;
+            if tilt_estimates % 2 == 1 {
+                self.tilts[k]
+            } else {
+                0.5 * (self.tilts[k - 1] + self.tilts[k])
+            }
+        });
         Ok(Extraction {
             reference,
             raw_dxi: raw,
             relays: self.relays,
             registrations: self.registrations,
             warm_starts: self.warm_starts,
+            mount_tilt_deg,
+            tilt_estimates,
         })
     }
 }

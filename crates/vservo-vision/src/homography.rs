@@ -518,6 +518,105 @@ fn push_sample(
     });
 }
 
+/// The homography of a rigid camera mount tilted by `a` about the image's x axis and `b` about
+/// its y axis, between two views related by the similarity `s = (b_re, b_im, c_re, c_im)`
+/// of the untilted camera: `T·S·T⁻¹` with `T = K·Rx(a)·Ry(b)·K⁻¹`, K the pinhole of focal
+/// length `f` px at the view's centre. The tilted camera's view is the untilted one's turned
+/// about the camera centre (`T`), the same for both views of a rigid mount.
+fn rigid_mount(p: &[f64; 6], f: f64) -> Option<Homography> {
+    let (ca, sa) = (p[4].cos(), p[4].sin());
+    let (cb, sb) = (p[5].cos(), p[5].sin());
+    let r = mul(
+        &[1.0, 0.0, 0.0, 0.0, ca, -sa, 0.0, sa, ca],
+        &[cb, 0.0, sb, 0.0, 1.0, 0.0, -sb, 0.0, cb],
+    );
+    let t = mul(
+        &mul(&[f, 0.0, 0.0, 0.0, f, 0.0, 0.0, 0.0, 1.0], &r),
+        &[1.0 / f, 0.0, 0.0, 0.0, 1.0 / f, 0.0, 0.0, 0.0, 1.0],
+    );
+    let s = [p[0], -p[1], p[2], p[1], p[0], p[3], 0.0, 0.0, 1.0];
+    normalise(&mul(&mul(&t, &s), &invert(&t)?))
+}
+
+/// The tilt (rad) of the rigid mount whose homography `T·S·T⁻¹` ([`rigid_mount`]) is nearest
+/// to `hm` over a 9x9 grid of the `w x h` view (least squares in the current image, Gauss-
+/// Newton from no tilt), and how many px the mapping moves per radian of tilt there (the
+/// smaller of the two axes' RMS): the tilt is seen only through the motion between the views
+/// (with none, `T·I·T⁻¹ = I` whatever the tilt). `None` when the fit fails.
+pub(crate) fn rigid_tilt(hm: &Homography, w: usize, h: usize, f: f64) -> Option<(f64, f64)> {
+    const SIDE: usize = 9;
+    const POINTS: usize = SIDE * SIDE;
+    let grid: [(f64, f64); POINTS] = std::array::from_fn(|k| {
+        let (i, j) = ((k % SIDE) as f64, (k / SIDE) as f64);
+        let last = (SIDE - 1) as f64;
+        (
+            (i / last - 0.5) * (w as f64 - 1.0),
+            (j / last - 0.5) * (h as f64 - 1.0),
+        )
+    });
+    let mut target = [(0.0, 0.0); POINTS];
+    for (t, &(u, v)) in target.iter_mut().zip(&grid) {
+        *t = apply(hm, u, v)?;
+    }
+    let residuals = |p: &[f64; 6], r: &mut [f64; 2 * POINTS]| -> Option<()> {
+        let m = rigid_mount(p, f)?;
+        for (k, (&(u, v), &(tu, tv))) in grid.iter().zip(&target).enumerate() {
+            let (x, y) = apply(&m, u, v)?;
+            r[2 * k] = x - tu;
+            r[2 * k + 1] = y - tv;
+        }
+        Some(())
+    };
+    let jacobian = |p: &[f64; 6], j: &mut [[f64; 6]; 2 * POINTS]| -> Option<()> {
+        let (mut rh, mut rl) = ([0.0; 2 * POINTS], [0.0; 2 * POINTS]);
+        for k in 0..6 {
+            let eps = match k {
+                0 | 1 => 1e-7,
+                2 | 3 => 1e-5,
+                _ => 1e-6,
+            };
+            let (mut hi, mut lo) = (*p, *p);
+            hi[k] += eps;
+            lo[k] -= eps;
+            residuals(&hi, &mut rh)?;
+            residuals(&lo, &mut rl)?;
+            for (row, (a, b)) in j.iter_mut().zip(rh.iter().zip(&rl)) {
+                row[k] = (a - b) / (2.0 * eps);
+            }
+        }
+        Some(())
+    };
+    let s = similarity_of(hm, None, w, h)?;
+    let mut p = [s.b.re, s.b.im, s.c.re, s.c.im, 0.0, 0.0];
+    let mut r = [0.0; 2 * POINTS];
+    let mut j = [[0.0; 6]; 2 * POINTS];
+    for _ in 0..10 {
+        residuals(&p, &mut r)?;
+        jacobian(&p, &mut j)?;
+        let mut a = [[0.0f64; 6]; 6];
+        let mut g = [0.0f64; 6];
+        for (row, e) in j.iter().zip(&r) {
+            for (rr, ar) in a.iter_mut().enumerate() {
+                for (c, v) in ar.iter_mut().enumerate() {
+                    *v += row[rr] * row[c];
+                }
+                g[rr] -= row[rr] * e;
+            }
+        }
+        let d = solve::<6, 6>(&a, &g)?;
+        for (pk, dk) in p.iter_mut().zip(d) {
+            *pk += dk;
+        }
+        if d[4].hypot(d[5]) < 1e-7 {
+            break;
+        }
+    }
+    jacobian(&p, &mut j)?;
+    let rms = |k: usize| (j.iter().map(|row| row[k] * row[k]).sum::<f64>() / POINTS as f64).sqrt();
+    let tilt = (p[4].cos() * p[5].cos()).clamp(-1.0, 1.0).acos();
+    tilt.is_finite().then_some((tilt, rms(4).min(rms(5))))
+}
+
 /// The least-squares similarity `q ≈ ξ + a·p` (`a = (1/κ)e^{−iθ}`) from current pixels `p` to
 /// the key pixels `q = H⁻¹p`, over a grid of the current pixels whose key point lies in the
 /// key's view; returned as the key → current [`Warp`]. `None` when H is singular or the
@@ -615,6 +714,29 @@ mod tests {
         let w = Warp::from_feature(3.0, -5.0, 1.1, 0.4);
         let bent = similarity_of(&from_warp(w), lens, 64, 64).expect("fit");
         assert!((bent.b - w.b).norm() > 1e-3, "{bent:?} vs {w:?}");
+    }
+
+    #[test]
+    fn rigid_tilt_recovers_a_mounts_tilt_and_sees_none_without_motion() {
+        let f = 300.0;
+        // Tilts of 3° and 1.5° in two directions, a similarity of 1/κ 1.1, 20° and 12 px.
+        for (a, b) in [(3.0f64, 0.0f64), (1.2, -0.9)] {
+            let (a, b) = (a.to_radians(), b.to_radians());
+            let sim = Complex64::from_polar(1.1, 20f64.to_radians());
+            let hm = rigid_mount(&[sim.re, sim.im, 12.0, -7.0, a, b], f).unwrap_or([0.0; 9]);
+            let (tilt, px_per_rad) = rigid_tilt(&hm, 256, 256, f).unwrap_or((f64::NAN, 0.0));
+            let truth = (a.cos() * b.cos()).acos();
+            assert!((tilt - truth).abs() < 1e-4, "{tilt} vs {truth}");
+            assert!(px_per_rad.to_radians() > 1.0, "{px_per_rad}");
+        }
+        // No motion: every tilt gives the identity; the fit has nothing to go on (singular)
+        // or reports no sensitivity.
+        let hm = rigid_mount(&[1.0, 0.0, 0.0, 0.0, 0.05, 0.0], f).unwrap_or([0.0; 9]);
+        let fit = rigid_tilt(&hm, 256, 256, f);
+        assert!(
+            fit.is_none_or(|(_, px_per_rad)| px_per_rad < 1e-3),
+            "{fit:?}"
+        );
     }
 
     #[test]

@@ -72,3 +72,60 @@ fn realism_bank_meets_issue_14s_success_and_accuracy_targets() {
         misses.join("; ")
     );
 }
+
+/// The bank's tilt condition mounts the camera 2-5° off the plane normal (README); the other
+/// conditions but distortion have none.
+const BANK_TILT_DEG: (f64, f64) = (2.0, 5.0);
+/// Largest estimate allowed for a pair without tilt: below the operators' default warning
+/// bound of 2° (`vservo extract --max-tilt-deg`, `vision.max-tilt-deg`), so that none warns
+/// falsely. Measured: defocused pairs (a blurred current image) reach 1.2°, the others 0.3°.
+const UNTILTED_MAX_DEG: f64 = 1.5;
+
+#[test]
+fn the_mount_tilt_is_estimated_within_the_banks_range_and_near_zero_without_one() {
+    let Some(dir) = banks::realism_bank() else {
+        return;
+    };
+    let pairs = banks::load(&dir);
+    let f_px = 300.0;
+    let tilts = banks::run_with(&pairs, Config::new, |r, p, cur| {
+        let m = r.register(cur).expect("register");
+        (p.group.clone(), m.mount_tilt_deg(p.w, p.h, f_px))
+    });
+    let mut misses = Vec::new();
+    let mut groups: Vec<&String> = Vec::new();
+    for (g, _) in &tilts {
+        if !groups.contains(&g) {
+            groups.push(g);
+        }
+    }
+    for g in groups {
+        let of: Vec<Option<f64>> = tilts
+            .iter()
+            .filter(|(h, _)| h == g)
+            .map(|(_, t)| *t)
+            .collect();
+        let shown: Vec<String> = of
+            .iter()
+            .map(|t| t.map_or("-".into(), |t| format!("{t:.2}")))
+            .collect();
+        println!("{g:<14} mount tilt deg: {}", shown.join(" "));
+        if g == "tilt" {
+            // A margin of half a degree for the estimate; each pair shows it (2-5° and the
+            // bank's motion are well above the sensitivity floor).
+            for t in &of {
+                if !t.is_some_and(|t| (BANK_TILT_DEG.0 - 0.5..=BANK_TILT_DEG.1 + 0.5).contains(&t))
+                {
+                    misses.push(format!("tilt pair estimated {t:?}"));
+                }
+            }
+        } else if g != "mixed" && g != "distortion" {
+            for t in of.iter().flatten() {
+                if *t > UNTILTED_MAX_DEG {
+                    misses.push(format!("{g} pair estimated {t:.2}° with no tilt"));
+                }
+            }
+        }
+    }
+    assert!(misses.is_empty(), "{}", misses.join("; "));
+}

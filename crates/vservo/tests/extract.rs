@@ -412,3 +412,50 @@ fn extract_of_the_workshop_video_stays_within_issue_14_bounds() {
     );
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// Issue 14: `vservo extract` estimates the camera's tilt off the plane normal and warns past
+/// `--max-tilt-deg` (default 2°). Two-frame "videos" of the realism bank's pairs: a tilted
+/// mount (2-5°) warns, an untilted one reports its small tilt, and without a focal length the
+/// tilt is not estimated (and said so).
+#[test]
+fn extract_estimates_the_camera_tilt_and_warns_past_the_bound() {
+    let Some(dir) = vservo_testkit::pairs::realism_bank() else {
+        return;
+    };
+    let pairs = vservo_testkit::pairs::load(&dir);
+    let d = tmp("tilt");
+    for (group, warns) in [("tilt", true), ("illumination", false)] {
+        let p = pairs
+            .iter()
+            .find(|p| p.group == group)
+            .unwrap_or_else(|| panic!("no {group} pair in {}", dir.display()));
+        let video = d.join(group);
+        std::fs::create_dir_all(&video).unwrap();
+        for (name, px) in [("000.png", &p.key), ("001.png", &p.cur)] {
+            image::GrayImage::from_raw(p.w as u32, p.h as u32, px.clone())
+                .unwrap()
+                .save(video.join(name))
+                .unwrap();
+        }
+        let out = d.join(format!("{group}.csv"));
+        let o = extract(&video, &out, &["--focal-px", "300"]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{err}");
+        assert_eq!(
+            err.contains("warning: the camera is tilted"),
+            warns,
+            "{group}: {err}"
+        );
+        assert!(err.contains("off the plane normal"), "{group}: {err}");
+        // A bound above the tilt: no warning.
+        let o = extract(&video, &out, &["--focal-px", "300", "--max-tilt-deg", "10"]);
+        assert!(!String::from_utf8_lossy(&o.stderr).contains("warning: the camera is tilted"));
+        let o = extract(&video, &out, &[]);
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains("not estimated: no focal length"),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -132,6 +132,7 @@ impl Registrar {
             && self.suppress_static(start, raw_photometric.0, raw_photometric.1);
         let frame_mask = (self.has_mask || static_found).then_some(&self.frame_usable[..]);
         let mut fine = start;
+        let mut homography = None;
         if self.cfg.refine_iterations == 0 {
             fine = coarse;
         } else if self.cfg.projective {
@@ -148,6 +149,7 @@ impl Registrar {
             );
             if let Some(sim) = similarity_of(&rh.h, rh.radial, w, h) {
                 fine = sim;
+                homography = Some(rh.h);
                 (gain, offset) = (rh.gain, rh.offset);
                 iterations += rh.iterations;
             }
@@ -171,10 +173,10 @@ impl Registrar {
         let moved = (fine.b - coarse.b).norm() * radius + (fine.c - coarse.c).norm();
         // A refinement that wanders off by more than the POC's own uncertainty has locked onto
         // something else; keep the POC answer.
-        let warp = if moved < self.cfg.refine_max_move_px {
-            fine
+        let (warp, homography) = if moved < self.cfg.refine_max_move_px {
+            (fine, homography)
         } else {
-            coarse
+            (coarse, None)
         };
         let q: Quality = quality(
             &self.levels[0],
@@ -208,6 +210,7 @@ impl Registrar {
             zncc: q.zncc,
             overlap: q.overlap,
             from_prior: false,
+            homography,
         }
     }
 

@@ -99,6 +99,35 @@ pub struct Registration {
     /// Whether [`Registrar::register_near`] kept the result from its prior (Steps 1-3
     /// skipped) rather than registering from scratch.
     pub from_prior: bool,
+    /// The homography key → current of the projective refinement ([`Config::projective`]),
+    /// row-major in centred pixels with `h[8] = 1`, between the ideal points of the radial
+    /// lens term; `None` without it or when its refinement was rejected.
+    pub homography: Option<[f64; 9]>,
+}
+
+/// Least motion between two views, in px of the 9x9 grid per degree of tilt, for
+/// [`Registration::mount_tilt_deg`] to report a tilt: a homography known to a few hundredths
+/// of a pixel then gives the tilt to about a tenth of a degree.
+pub const MIN_TILT_SENSITIVITY_PX_PER_DEG: f64 = 0.25;
+
+impl Registration {
+    /// The tilt of the camera's optical axis off the plane normal, degrees, for a rigid mount
+    /// (the same tilt in both views) and a pinhole camera of focal length `focal_px` with its
+    /// principal point at the centre of the `width x height` view: the homography's nearest
+    /// `T·S·T⁻¹` (S the untilted camera's similarity, T the tilt's rotation `K·R·K⁻¹`).
+    ///
+    /// `None` without a homography, or when the motion between the views is too small to
+    /// show a tilt ([`MIN_TILT_SENSITIVITY_PX_PER_DEG`]: with no motion, every tilt gives
+    /// the identity). The 4-DOF control assumes no tilt; a few degrees make the scale vary
+    /// across the view (±4 % at 5°, f = 300 px).
+    pub fn mount_tilt_deg(&self, width: usize, height: usize, focal_px: f64) -> Option<f64> {
+        if !(focal_px.is_finite() && focal_px > 0.0) {
+            return None;
+        }
+        let (tilt, px_per_rad) =
+            crate::homography::rigid_tilt(self.homography.as_ref()?, width, height, focal_px)?;
+        (px_per_rad.to_radians() >= MIN_TILT_SENSITIVITY_PX_PER_DEG).then_some(tilt.to_degrees())
+    }
 }
 
 /// Result of [`Registrar::translate`]: translation-only POC (Eq. (4)).

@@ -59,6 +59,11 @@ pub struct Args {
     /// and fx is the focal length stored unless --focal-px is given.
     #[arg(long, value_name = "YAML")]
     pub calibration: Option<PathBuf>,
+    /// Warn when the camera's estimated tilt off the plane normal exceeds this, degrees
+    /// (default 2; needs a focal length: --focal-px or --calibration). The 4-DOF control
+    /// assumes the camera looks straight at the plane.
+    #[arg(long, value_parser = positive_up_to(90.0))]
+    pub max_tilt_deg: Option<f64>,
     /// Interpolate unregistrable frames (marked in the file) instead of failing.
     #[arg(long)]
     pub skip_bad: bool,
@@ -110,6 +115,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(super::register::load_calibration)
         .transpose()?;
     cfg.warm_start = !args.no_warm_start && file.warm_start.unwrap_or(true);
+    let max_tilt = args
+        .max_tilt_deg
+        .or(file.max_tilt_deg)
+        .unwrap_or(DEFAULT_MAX_TILT_DEG);
+    anyhow::ensure!(
+        max_tilt > 0.0 && max_tilt <= 90.0,
+        "max-tilt-deg = {max_tilt}: must be in (0, 90] degrees"
+    );
 
     let bar = if std::io::stderr().is_terminal() {
         let bar = indicatif::ProgressBar::new(source.len_hint().unwrap_or(0) as u64);
@@ -150,8 +163,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ex.relays.len(),
         reference.metadata().filter
     );
+    match ex.mount_tilt_deg {
+        Some(t) if t > max_tilt => eprintln!(
+            "vservo: warning: the camera is tilted {t:.1}° off the plane normal (median of {} \
+             registrations; bound {max_tilt}°): the 4-DOF model assumes it looks straight at \
+             the plane, and the scale varies across the view; square the camera to the plane",
+            ex.tilt_estimates
+        ),
+        Some(t) => eprintln!(
+            "camera tilt {t:.1}° off the plane normal (median of {} registrations; bound \
+             {max_tilt}°)",
+            ex.tilt_estimates
+        ),
+        None if reference.metadata().focal_px.is_none() => {
+            eprintln!("camera tilt not estimated: no focal length (--focal-px or --calibration)")
+        }
+        None => eprintln!("camera tilt not estimated: no registration showed one"),
+    }
     Ok(())
 }
+
+/// `--max-tilt-deg`'s default, degrees (issue 14).
+const DEFAULT_MAX_TILT_DEG: f64 = 2.0;
 
 /// The settings file of `vservo extract` (strict TOML, kebab-case keys, all optional).
 #[derive(Debug, Default, serde::Deserialize)]
@@ -168,6 +201,7 @@ struct Settings {
     focal_length_px: Option<f64>,
     skip_bad: Option<bool>,
     warm_start: Option<bool>,
+    max_tilt_deg: Option<f64>,
 }
 
 fn filter_from_text<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Filter>, D::Error> {
