@@ -157,6 +157,7 @@ impl Daemon {
                 .web_listen
                 .is_some()
                 .then(|| ViewBoard::new(cfg.camera.size_px)),
+            max_tilt_deg: cfg.vision.max_tilt_deg,
             ..VisionShared::default()
         });
         let quit = Arc::new(AtomicBool::new(false));

@@ -95,6 +95,12 @@ pub struct Snapshot {
     pub z0_m: f64,
     /// `Θ0` in use, rad.
     pub theta0_rad: f64,
+    /// The camera's estimated tilt off the plane normal, degrees (NaN before the first
+    /// estimate; `vservo_vision::Registration::mount_tilt_deg`, the median of the recent
+    /// confident frames).
+    pub tilt_deg: f64,
+    /// `vision.max-tilt-deg`: above it the 4-DOF model's assumption is off.
+    pub max_tilt_deg: f64,
     /// Why tracking was last lost (until the next start).
     pub lost: Option<LostReason>,
     /// Whether a start would be accepted now (link up, fresh measurement with a good peak,

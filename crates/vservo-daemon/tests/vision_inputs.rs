@@ -228,3 +228,40 @@ fn bad_calibration_and_mask_files_are_start_up_errors_naming_them() {
         matches!(cfg.check_files(), Err(ConfigError::NoSuchFile { key, .. }) if key == "vision.mask")
     );
 }
+
+/// Issue 14: the daemon estimates the camera's tilt from the frames it registers (median of
+/// the recent confident ones, with `camera.focal-length-px`): the realism bank's tilted mount
+/// (2-5°) shows above the default `vision.max-tilt-deg`, an untilted one below.
+#[test]
+fn the_vision_step_estimates_the_mount_tilt_of_its_frames() {
+    let Some(dir) = vservo_testkit::pairs::realism_bank() else {
+        return;
+    };
+    let pairs = vservo_testkit::pairs::load(&dir);
+    for (group, tilted) in [("tilt", true), ("illumination", false)] {
+        let p = pairs.iter().find(|p| p.group == group).expect("pair");
+        let cfg = Config::parse(
+            &format!(
+                "[reference]\nfile = \"r.csv\"\n[camera]\nsize-px = {}\nfocal-length-px = 300\n",
+                p.w
+            ),
+            "test",
+        )
+        .unwrap();
+        let refs = ReferenceFrames::new(p.w, vec![p.key.clone()]).unwrap();
+        let mut step = VisionStep::new(&cfg, Arc::new(reference(1, p.w)), Some(refs)).unwrap();
+        assert_eq!(step.update_tilt(), None, "no estimate before a frame");
+        let m = step
+            .process(&frame(1, p.w, p.h, p.cur.clone()), 0.0)
+            .unwrap();
+        let tilt = step.update_tilt();
+        println!("{group}: confidence {:.3}, tilt {tilt:?}", m.confidence);
+        let t = tilt.expect("a confident registration with motion shows a tilt");
+        if tilted {
+            assert!((1.5..=5.5).contains(&t), "{group}: {t}");
+            assert!(t > cfg.vision.max_tilt_deg);
+        } else {
+            assert!(t < cfg.vision.max_tilt_deg, "{group}: {t}");
+        }
+    }
+}

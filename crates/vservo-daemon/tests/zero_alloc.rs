@@ -139,6 +139,8 @@ fn vision_step_allocates_nothing_after_start_up() {
     let n = allocations(|| {
         for (t, f) in &camera_frames[1..] {
             let m = step.process(f, *t).unwrap();
+            // The tilt estimate, after publishing in the vision thread.
+            std::hint::black_box(step.update_tilt());
             let crop = ImageView::new(SIZE, SIZE, &f.pixels).unwrap();
             shown += usize::from(views.publish(
                 &crop,
@@ -236,6 +238,7 @@ fn vision_step_with_a_calibration_and_a_mask_allocates_nothing_after_start_up() 
     let n = allocations(|| {
         for (t, f) in &camera_frames[1..] {
             results.push(step.process(f, *t).unwrap());
+            std::hint::black_box(step.update_tilt());
             step.prepare(t + 0.125).unwrap();
         }
     });

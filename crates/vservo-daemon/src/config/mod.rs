@@ -174,6 +174,11 @@ pub struct VisionConfig {
     /// refinement of every registration, in the reference frames and the camera's alike.
     /// Default none.
     pub mask: Option<PathBuf>,
+    /// The camera's estimated tilt off the plane normal above which the log warns and `vservo
+    /// ctl status` says so, degrees, (0, 90]: the 4-DOF model assumes the camera looks
+    /// straight at the plane (estimated from the refined homographies with the focal length,
+    /// `vservo_vision::Registration::mount_tilt_deg`). Default 2.
+    pub max_tilt_deg: f64,
 }
 
 impl Default for VisionConfig {
@@ -186,6 +191,7 @@ impl Default for VisionConfig {
             warm_start: true,
             extra_delay_s: 0.0,
             mask: None,
+            max_tilt_deg: 2.0,
         }
     }
 }

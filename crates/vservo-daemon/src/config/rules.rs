@@ -140,6 +140,13 @@ impl Config {
             10.0,
             "[0, 10] s",
         )?;
+        check_open(
+            "vision.max-tilt-deg",
+            v.max_tilt_deg,
+            0.0,
+            90.0,
+            "(0, 90] degrees",
+        )?;
         let k = &self.control;
         check("control.period-s", k.period_s, 0.001, 1.0, "[0.001, 1] s")?;
         check("control.lambda", k.lambda, 0.0, 100.0, "[0, 100] 1/s")?;

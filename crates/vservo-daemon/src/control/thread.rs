@@ -264,6 +264,8 @@ fn snapshot(
         t_ref_s: r.t_ref_s,
         z0_m: r.z0_m,
         theta0_rad: r.theta0_rad,
+        tilt_deg: w.vision.tilt_deg(),
+        max_tilt_deg: w.vision.max_tilt_deg,
         lost: core.lost_reason(),
         can_start: core.can_start(now, link_up),
         stopped_for_good: core.is_final(),

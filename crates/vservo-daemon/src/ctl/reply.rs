@@ -63,6 +63,13 @@ pub struct Status {
     /// Reference time, s.
     #[serde(with = "nan_as_null")]
     pub t_ref_s: f64,
+    /// The camera's estimated tilt off the plane normal, degrees (null before an estimate).
+    #[serde(with = "nan_as_null")]
+    pub tilt_deg: f64,
+    /// `vision.max-tilt-deg`.
+    pub max_tilt_deg: f64,
+    /// Whether the tilt is above `vision.max-tilt-deg` (the 4-DOF model assumes none).
+    pub tilt_warning: bool,
     /// Camera frames handed to the vision thread.
     pub frames_received: u64,
     /// Frames registered.
@@ -207,6 +214,9 @@ impl Reply {
                 z0_m: s.z0_m,
                 theta0_rad: s.theta0_rad,
                 t_ref_s: s.t_ref_s,
+                tilt_deg: s.tilt_deg,
+                max_tilt_deg: s.max_tilt_deg,
+                tilt_warning: s.tilt_deg > s.max_tilt_deg,
                 frames_received: s.frames.received,
                 frames_processed: s.frames.processed,
                 frames_skipped: s.frames.skipped,

@@ -62,7 +62,9 @@ use std::time::Duration;
 use crossbeam_channel::{Receiver, Sender};
 use vservo_control::{Feature, unwrap_near};
 use vservo_reference::Reference;
-use vservo_vision::{CONFIDENCE_THRESHOLD, Config as RegConfig, ImageView, Registrar, Undistorter};
+use vservo_vision::{
+    CONFIDENCE_THRESHOLD, Config as RegConfig, ImageView, Registrar, Registration, Undistorter,
+};
 
 use crate::camera::Frame;
 use crate::config::Config;
@@ -148,6 +150,51 @@ pub struct VisionStep {
     warm_starts: u64,
     /// `camera.calibration`: the registration window's remap table and the window it fills.
     undistort: Option<(Undistorter, Vec<u8>)>,
+    /// The registration of the last frame measured, when it was confident (for the tilt).
+    last_confident: Option<Registration>,
+    /// The mount tilt's recent estimates ([`VisionStep::update_tilt`]).
+    tilts: TiltWindow,
+    /// The focal length of the tilt, px (`camera.focal-length-px` or the calibration's fx).
+    focal_px: f64,
+    /// `vision.max-tilt-deg`, and whether the log has warned since the tilt last was below.
+    max_tilt_deg: f64,
+    tilt_warned: bool,
+}
+
+/// The last [`TILT_WINDOW`] estimates of the mount tilt, degrees, in a fixed ring.
+#[derive(Debug, Clone, Copy)]
+struct TiltWindow {
+    values: [f64; TILT_WINDOW],
+    len: usize,
+    next: usize,
+}
+
+/// Estimates the daemon's tilt is the median of.
+pub const TILT_WINDOW: usize = 15;
+
+impl TiltWindow {
+    fn push(&mut self, v: f64) {
+        self.values[self.next] = v;
+        self.next = (self.next + 1) % TILT_WINDOW;
+        self.len = (self.len + 1).min(TILT_WINDOW);
+    }
+
+    /// The median (`None` before the first estimate). Allocates nothing.
+    fn median(&self) -> Option<f64> {
+        if self.len == 0 {
+            return None;
+        }
+        let mut v = [0.0; TILT_WINDOW];
+        v[..self.len].copy_from_slice(&self.values[..self.len]);
+        let v = &mut v[..self.len];
+        v.sort_unstable_by(f64::total_cmp);
+        let k = self.len / 2;
+        Some(if self.len % 2 == 1 {
+            v[k]
+        } else {
+            0.5 * (v[k - 1] + v[k])
+        })
+    }
 }
 
 impl std::fmt::Debug for VisionStep {
@@ -245,6 +292,15 @@ impl VisionStep {
             tracking: None,
             warm_starts: 0,
             undistort: inputs.undistort.map(|t| (t, vec![0; n * n])),
+            last_confident: None,
+            tilts: TiltWindow {
+                values: [0.0; TILT_WINDOW],
+                len: 0,
+                next: 0,
+            },
+            focal_px: inputs.fx.unwrap_or(cfg.camera.focal_length_px),
+            max_tilt_deg: cfg.vision.max_tilt_deg,
+            tilt_warned: false,
         })
     }
 
@@ -590,6 +646,7 @@ impl VisionStep {
             .map(|(error, _)| at_capture.compose(&error));
         let (mut feature, mut peak, mut confidence, mut relay) = (Feature::KEY, 0.0, 0.0, 0);
         let mut warm = false;
+        let mut chosen = None;
         if j != 0 {
             let r = match predicted {
                 Some(p) => self
@@ -601,6 +658,7 @@ impl VisionStep {
             feature = samples[j].xi.compose(&r.feature);
             (peak, confidence, warm) = (r.peak, r.confidence, r.from_prior);
             relay = j;
+            chosen = Some(r);
         }
         if j == 0 || peak < self.fallback_peak || confidence < CONFIDENCE_THRESHOLD {
             // Against the key, the prior only when the key is the image of choice (j = 0): a
@@ -615,12 +673,14 @@ impl VisionStep {
                 feature = r.feature;
                 (peak, confidence, warm) = (r.peak, r.confidence, r.from_prior);
                 relay = 0;
+                chosen = Some(r);
             }
         }
         // θ of a key registration is wrapped; keep it continuous with the unwrapped reference.
         feature.0[3] = unwrap_near(feature.0[3], at_capture.theta());
         self.tracking = (confidence >= CONFIDENCE_THRESHOLD)
             .then(|| (feature.relative_to(&at_capture), frame.capture_us));
+        self.last_confident = chosen.filter(|_| confidence >= CONFIDENCE_THRESHOLD);
         self.processed += 1;
         self.warm_starts += u64::from(warm);
         self.note_capture(t_s, frame.capture_us);
@@ -634,6 +694,22 @@ impl VisionStep {
             relay,
             frame_seq: frame.seq,
         })
+    }
+
+    /// Adds the last frame's estimate of the mount tilt (when its registration was confident
+    /// and its motion against its reference frame shows one) and returns the median of the
+    /// recent estimates, degrees. Off the latency path: the vision thread calls it after
+    /// publishing the measurement. Allocates nothing.
+    pub fn update_tilt(&mut self) -> Option<f64> {
+        let n = self.size;
+        if let Some(t) = self
+            .last_confident
+            .take()
+            .and_then(|r| r.mount_tilt_deg(n, n, self.focal_px))
+        {
+            self.tilts.push(t);
+        }
+        self.tilts.median()
     }
 
     /// Frames processed so far.
@@ -687,5 +763,31 @@ fn window<'a>(
             let full = ImageView::new(frame.width, frame.height, &frame.pixels)?;
             Ok(full.centre_crop(size, size)?)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tilt_window_is_the_median_of_the_last_estimates() {
+        let mut w = TiltWindow {
+            values: [0.0; TILT_WINDOW],
+            len: 0,
+            next: 0,
+        };
+        assert_eq!(w.median(), None);
+        for v in [3.0, 1.0, 2.0] {
+            w.push(v);
+        }
+        assert_eq!(w.median(), Some(2.0));
+        w.push(10.0);
+        assert_eq!(w.median(), Some(2.5));
+        // Older estimates leave the window: after TILT_WINDOW of 0.5, only those count.
+        for _ in 0..TILT_WINDOW {
+            w.push(0.5);
+        }
+        assert_eq!(w.median(), Some(0.5));
     }
 }

@@ -34,9 +34,31 @@ pub struct VisionShared {
     pub late_key_sets: AtomicU64,
     /// Frames measured from a warm start ([`VisionStep::warm_starts`]).
     pub warm_starts: AtomicU64,
+    /// The camera's estimated tilt ([`VisionStep::update_tilt`]), as `f64` bits; 0 before the
+    /// first estimate ([`VisionShared::tilt_deg`]).
+    pub tilt_deg_bits: AtomicU64,
+    /// `vision.max-tilt-deg`, for the status.
+    pub max_tilt_deg: f64,
     /// The web view's copies of each frame and its reference frame (`service.web-listen`
     /// only).
     pub views: Option<ViewBoard>,
+}
+
+impl VisionShared {
+    /// The camera's estimated tilt off the plane normal, degrees (NaN before the first
+    /// estimate).
+    pub fn tilt_deg(&self) -> f64 {
+        match self.tilt_deg_bits.load(Ordering::Relaxed) {
+            0 => f64::NAN,
+            b => f64::from_bits(b),
+        }
+    }
+
+    fn set_tilt_deg(&self, t: f64) {
+        // An exact 0 would read as "none yet".
+        self.tilt_deg_bits
+            .store(t.max(1e-9).to_bits(), Ordering::Relaxed);
+    }
 }
 
 /// Starts the vision thread (and its preparer, [`VisionStep::start_preparer`]): registers every
@@ -71,6 +93,24 @@ pub(crate) fn spawn(
 }
 
 impl VisionStep {
+    /// Warns once when the tilt estimate passes `vision.max-tilt-deg`, again only after it
+    /// fell below 0.8 of it.
+    fn warn_tilt(&mut self, t: f64) {
+        if t > self.max_tilt_deg && !self.tilt_warned {
+            warn!(
+                tilt_deg = t,
+                bound_deg = self.max_tilt_deg,
+                "the camera is tilted {t:.1}° off the plane normal (vision.max-tilt-deg {}°): \
+                 the 4-DOF model assumes it looks straight at the plane, and the scale varies \
+                 across the view; square the camera to the plane",
+                self.max_tilt_deg
+            );
+            self.tilt_warned = true;
+        } else if t < 0.8 * self.max_tilt_deg {
+            self.tilt_warned = false;
+        }
+    }
+
     /// One frame of the vision thread: register, publish, prepare the next reference frame.
     fn run_one(
         &mut self,
@@ -110,6 +150,10 @@ impl VisionStep {
                 shared
                     .warm_starts
                     .store(self.warm_starts(), Ordering::Relaxed);
+                if let Some(t) = self.update_tilt() {
+                    shared.set_tilt_deg(t);
+                    self.warn_tilt(t);
+                }
             }
             Err(e) => {
                 let n = shared.errors.fetch_add(1, Ordering::Relaxed);

@@ -153,6 +153,22 @@ fn print_status(state: &str, v: &Status) {
         println!("error      - (no measurement yet)");
     }
     println!("depth      Z0 {:.4} m, Θ0 {:+.4} rad", v.z0_m, v.theta0_rad);
+    if v.tilt_deg.is_finite() {
+        println!(
+            "tilt       {:.1}° off the plane normal{}",
+            v.tilt_deg,
+            if v.tilt_warning {
+                format!(
+                    " — WARNING: above vision.max-tilt-deg {}°, square the camera to the plane",
+                    v.max_tilt_deg
+                )
+            } else {
+                format!(" (bound {}°)", v.max_tilt_deg)
+            }
+        );
+    } else {
+        println!("tilt       - (not estimated yet: needs motion between views)");
+    }
     println!(
         "reference  t_ref {:.3} s; {} ticks, {} frames",
         v.t_ref_s, v.tick, v.frames_processed
