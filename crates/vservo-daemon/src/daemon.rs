@@ -226,11 +226,12 @@ impl Daemon {
         }
         if let Some(dev) = device {
             let (frames, quit) = (frames.clone(), quit.clone());
-            let size = cfg.camera.size_px;
+            // With a calibration the vision step undistorts the whole frame's window.
+            let crop = (cfg.camera.size_px, cfg.camera.calibration.is_some());
             let period = Duration::from_secs_f64(cfg.camera.period_s);
             others.push((
                 "v4l2",
-                threads::spawn("v4l2", move || dev.run(&frames, size, period, &quit))?,
+                threads::spawn("v4l2", move || dev.run(&frames, crop, period, &quit))?,
             ));
         }
 

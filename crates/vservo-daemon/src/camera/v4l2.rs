@@ -20,7 +20,7 @@ use crate::config::PixelFormat;
 use crate::error::DaemonError;
 
 /// Centre-crops an 8-bit gray image (`GREY`) with row stride `stride` bytes into `out`
-/// (`size×size`).
+/// (`crop.0×crop.1`; the whole image when that is its size).
 ///
 /// # Errors
 /// A message when the image is smaller than the crop or the buffer too short.
@@ -29,20 +29,20 @@ pub fn grey_crop(
     width: usize,
     height: usize,
     stride: usize,
-    size: usize,
+    crop: (usize, usize),
     out: &mut [u8],
 ) -> Result<(), String> {
-    check(src.len(), width, height, stride, size, out.len(), 1)?;
-    let (x0, y0) = ((width - size) / 2, (height - size) / 2);
-    for (r, line) in out.chunks_exact_mut(size).enumerate() {
+    check(src.len(), width, height, stride, crop, out.len(), 1)?;
+    let (x0, y0) = ((width - crop.0) / 2, (height - crop.1) / 2);
+    for (r, line) in out.chunks_exact_mut(crop.0).enumerate() {
         let s = (y0 + r) * stride + x0;
-        line.copy_from_slice(&src[s..s + size]);
+        line.copy_from_slice(&src[s..s + crop.0]);
     }
     Ok(())
 }
 
 /// Centre-crops the luma of a packed `YUYV` (Y0 U Y1 V) image with row stride `stride` bytes
-/// into `out` (`size×size`).
+/// into `out` (`crop.0×crop.1`; the whole image's luma when that is its size).
 ///
 /// # Errors
 /// A message when the image is smaller than the crop or the buffer too short.
@@ -51,12 +51,12 @@ pub fn yuyv_crop(
     width: usize,
     height: usize,
     stride: usize,
-    size: usize,
+    crop: (usize, usize),
     out: &mut [u8],
 ) -> Result<(), String> {
-    check(src.len(), width, height, stride, size, out.len(), 2)?;
-    let (x0, y0) = ((width - size) / 2, (height - size) / 2);
-    for (r, line) in out.chunks_exact_mut(size).enumerate() {
+    check(src.len(), width, height, stride, crop, out.len(), 2)?;
+    let (x0, y0) = ((width - crop.0) / 2, (height - crop.1) / 2);
+    for (r, line) in out.chunks_exact_mut(crop.0).enumerate() {
         let s = (y0 + r) * stride + 2 * x0;
         for (c, px) in line.iter_mut().enumerate() {
             *px = src[s + 2 * c];
@@ -70,13 +70,13 @@ fn check(
     width: usize,
     height: usize,
     stride: usize,
-    size: usize,
+    (cw, ch): (usize, usize),
     out: usize,
     bpp: usize,
 ) -> Result<(), String> {
-    if width < size || height < size {
+    if width < cw || height < ch {
         return Err(format!(
-            "{width}×{height} is smaller than the {size}×{size} crop"
+            "{width}×{height} is smaller than the {cw}×{ch} crop"
         ));
     }
     if stride < width * bpp || len < stride * (height - 1) + width * bpp {
@@ -84,8 +84,8 @@ fn check(
             "buffer of {len} bytes is too short for {width}×{height} with stride {stride}"
         ));
     }
-    if out != size * size {
-        return Err(format!("output holds {out} bytes, expected {size}×{size}"));
+    if out != cw * ch {
+        return Err(format!("output holds {out} bytes, expected {cw}×{ch}"));
     }
     Ok(())
 }
@@ -406,7 +406,8 @@ impl Device {
     }
 
     /// Waits up to `timeout` for a frame; on one, centre-crops its luma into `out`
-    /// (`size×size`) and returns its capture time (µs, link time base) and sequence number.
+    /// (`crop.0×crop.1`) and returns its capture time (µs, link time base) and sequence
+    /// number.
     ///
     /// # Errors
     /// [`DaemonError::Camera`] when the device fails.
@@ -414,7 +415,7 @@ impl Device {
     pub fn next_frame(
         &mut self,
         timeout: Duration,
-        size: usize,
+        crop: (usize, usize),
         out: &mut [u8],
     ) -> Result<Option<(u64, u64)>, DaemonError> {
         let mut pfd = libc::pollfd {
@@ -444,8 +445,8 @@ impl Device {
         // again below; `ptr..ptr+len` is our live mapping.
         let data = unsafe { std::slice::from_raw_parts(ptr.cast::<u8>(), used) };
         let converted = match self.format {
-            PixelFormat::Grey => grey_crop(data, self.width, self.height, self.stride, size, out),
-            PixelFormat::Yuyv => yuyv_crop(data, self.width, self.height, self.stride, size, out),
+            PixelFormat::Grey => grey_crop(data, self.width, self.height, self.stride, crop, out),
+            PixelFormat::Yuyv => yuyv_crop(data, self.width, self.height, self.stride, crop, out),
         };
         let ts = buf.timestamp;
         let seq = u64::from(buf.sequence);
@@ -470,12 +471,25 @@ impl Device {
         Ok(Some((now_us().saturating_sub(age), seq)))
     }
 
-    /// Captures until `stop`, handing the newest frame to `sink` once per `period`.
-    pub fn run(mut self, sink: &FrameSink, size: usize, period: Duration, stop: &AtomicBool) {
+    /// Captures until `stop`, handing the newest frame to `sink` once per `period`: its
+    /// centre `size×size` crop, or with `full` (a calibration undistorts the frames, and its
+    /// table needs the whole frame) the whole frame's luma.
+    pub fn run(
+        mut self,
+        sink: &FrameSink,
+        (size, full): (usize, bool),
+        period: Duration,
+        stop: &AtomicBool,
+    ) {
         let mut last: Option<Instant> = None;
+        let (cw, ch) = if full {
+            (self.width, self.height)
+        } else {
+            (size, size)
+        };
         while !stop.load(Ordering::Acquire) {
-            let mut out = vec![0u8; size * size];
-            match self.next_frame(Duration::from_millis(200), size, &mut out) {
+            let mut out = vec![0u8; cw * ch];
+            match self.next_frame(Duration::from_millis(200), (cw, ch), &mut out) {
                 Ok(Some((capture_us, seq))) => {
                     // Half a camera frame of tolerance so a 30 fps camera at 125 ms keeps pace.
                     if last.is_some_and(|t| t.elapsed() + period / 8 < period) {
@@ -486,8 +500,8 @@ impl Device {
                         seq,
                         capture_us,
                         arrival_us: now_us(),
-                        width: size,
-                        height: size,
+                        width: cw,
+                        height: ch,
                         pixels: out,
                     });
                 }
@@ -532,7 +546,7 @@ mod tests {
             }
         }
         let mut out = [0u8; 4];
-        yuyv_crop(&src, w, h, 2 * w, 2, &mut out).unwrap();
+        yuyv_crop(&src, w, h, 2 * w, (2, 2), &mut out).unwrap();
         assert_eq!(out, [1, 2, 11, 12]);
     }
 
@@ -541,18 +555,25 @@ mod tests {
         // 3×3 image in a stride of 5 (2 bytes of padding per row).
         let src = [1, 2, 3, 99, 99, 4, 5, 6, 99, 99, 7, 8, 9];
         let mut out = [0u8; 1];
-        grey_crop(&src, 3, 3, 5, 1, &mut out).unwrap();
+        grey_crop(&src, 3, 3, 5, (1, 1), &mut out).unwrap();
         assert_eq!(out, [5]);
         let mut out = [0u8; 4];
-        grey_crop(&src, 3, 3, 5, 2, &mut out).unwrap();
+        grey_crop(&src, 3, 3, 5, (2, 2), &mut out).unwrap();
         assert_eq!(out, [1, 2, 4, 5]);
+        // The whole frame (a calibration undistorts it), and a crop that is not square.
+        let mut out = [0u8; 9];
+        grey_crop(&src, 3, 3, 5, (3, 3), &mut out).unwrap();
+        assert_eq!(out, [1, 2, 3, 4, 5, 6, 7, 8, 9]);
+        let mut out = [0u8; 3];
+        grey_crop(&src, 3, 3, 5, (3, 1), &mut out).unwrap();
+        assert_eq!(out, [4, 5, 6]);
     }
 
     #[test]
     fn short_buffers_and_small_images_are_errors() {
         let mut out = [0u8; 4];
-        assert!(yuyv_crop(&[0; 7], 2, 2, 4, 2, &mut out).is_err());
-        assert!(grey_crop(&[0; 9], 3, 3, 3, 4, &mut [0u8; 16]).is_err());
+        assert!(yuyv_crop(&[0; 7], 2, 2, 4, (2, 2), &mut out).is_err());
+        assert!(grey_crop(&[0; 9], 3, 3, 3, (4, 4), &mut [0u8; 16]).is_err());
     }
 
     #[test]
