@@ -143,6 +143,7 @@ impl Daemon {
                 cfg.camera.capture_width_px,
                 cfg.camera.capture_height_px,
                 cfg.camera.pixel_format,
+                cfg.camera.frame_rate_hz,
             )?),
             _ => None,
         };

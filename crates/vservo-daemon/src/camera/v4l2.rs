@@ -14,6 +14,9 @@ use std::time::{Duration, Instant};
 
 use crate::clock::now_us;
 
+mod controls;
+pub use controls::{Outcome as ControlOutcome, Report as ControlReport};
+
 use super::FrameSink;
 use crate::camera::Frame;
 use crate::config::PixelFormat;
@@ -281,8 +284,77 @@ fn ioctl<T>(fd: libc::c_int, request: u64, arg: &mut T) -> libc::c_int {
     }
 }
 
+/// [`controls::Controls`] through the device's `VIDIOC_G_CTRL` / `VIDIOC_S_CTRL`.
+struct FdControls(libc::c_int);
+
+fn errno() -> i32 {
+    std::io::Error::last_os_error()
+        .raw_os_error()
+        .unwrap_or(libc::EIO)
+}
+
+impl controls::Controls for FdControls {
+    fn get(&mut self, id: u32) -> Result<i32, i32> {
+        let mut c = controls::Control { id, value: 0 };
+        if ioctl(self.0, controls::VIDIOC_G_CTRL, &mut c) < 0 {
+            return Err(errno());
+        }
+        Ok(c.value)
+    }
+
+    fn set(&mut self, id: u32, value: i32) -> Result<(), i32> {
+        let mut c = controls::Control { id, value };
+        if ioctl(self.0, controls::VIDIOC_S_CTRL, &mut c) < 0 {
+            return Err(errno());
+        }
+        Ok(())
+    }
+}
+
+/// Sets the frame interval to `hz` (`VIDIOC_S_PARM`) and returns the rate the driver took.
+///
+/// # Errors
+/// A message when the driver does not let the rate be set (with the rate it runs at) or
+/// refuses.
+#[expect(unsafe_code, reason = "reads of the union VIDIOC_G_PARM/S_PARM fill")]
+fn set_frame_rate(fd: libc::c_int, hz: f64) -> Result<f64, String> {
+    let rate = |p: &controls::StreamParm| {
+        // SAFETY: VIDIOC_G_PARM / S_PARM on a capture type fill the `capture` member.
+        let f = unsafe { p.parm.capture.timeperframe };
+        if f.numerator == 0 {
+            f64::NAN
+        } else {
+            f64::from(f.denominator) / f64::from(f.numerator)
+        }
+    };
+    let mut p = controls::StreamParm::capture(BUF_TYPE_VIDEO_CAPTURE, controls::Fract::default());
+    if ioctl(fd, controls::VIDIOC_G_PARM, &mut p) < 0 {
+        return Err(format!(
+            "cannot read the frame rate (VIDIOC_G_PARM: {})",
+            std::io::Error::last_os_error()
+        ));
+    }
+    // SAFETY: as above.
+    if unsafe { p.parm.capture.capability } & controls::CAP_TIMEPERFRAME == 0 {
+        return Err(format!(
+            "the driver does not let the frame rate be set; it runs at {:.2} Hz",
+            rate(&p)
+        ));
+    }
+    let mut p = controls::StreamParm::capture(BUF_TYPE_VIDEO_CAPTURE, controls::time_per_frame(hz));
+    if ioctl(fd, controls::VIDIOC_S_PARM, &mut p) < 0 {
+        return Err(format!(
+            "VIDIOC_S_PARM refused {hz} Hz: {}",
+            std::io::Error::last_os_error()
+        ));
+    }
+    Ok(rate(&p))
+}
+
 impl Device {
-    /// Opens `path`, sets the format and starts streaming with 4 mmap buffers.
+    /// Opens `path`, sets the format, locks the automatic controls, sets the frame rate and
+    /// starts streaming with 4 mmap buffers. Each control's outcome and the frame rate taken
+    /// are logged.
     ///
     /// # Errors
     /// [`DaemonError::Camera`] naming the device and the failed step (a missing device says
@@ -293,6 +365,7 @@ impl Device {
         width: u32,
         height: u32,
         format: PixelFormat,
+        frame_rate_hz: f64,
     ) -> Result<Self, DaemonError> {
         if !path.exists() {
             return Err(DaemonError::Camera(format!(
@@ -363,6 +436,19 @@ impl Device {
         dev.width = pix.width as usize;
         dev.height = pix.height as usize;
         dev.stride = (pix.bytesperline as usize).max(dev.width * bpp);
+        let where_ = path.display();
+        for r in controls::lock(&mut FdControls(fd)) {
+            match r.outcome {
+                controls::Outcome::Refused(_) => tracing::warn!("camera {where_}: {r}"),
+                _ => tracing::info!("camera {where_}: {r}"),
+            }
+        }
+        match set_frame_rate(fd, frame_rate_hz) {
+            Ok(hz) => tracing::info!(
+                "camera {where_}: frame rate {hz:.2} Hz (camera.frame-rate-hz {frame_rate_hz})"
+            ),
+            Err(e) => tracing::warn!("camera {where_}: {e}"),
+        }
         let mut req = RequestBuffers {
             count: 4,
             type_: BUF_TYPE_VIDEO_CAPTURE,
@@ -583,6 +669,7 @@ mod tests {
             640,
             480,
             PixelFormat::Yuyv,
+            30.0,
         )
         .unwrap_err()
         .to_string();

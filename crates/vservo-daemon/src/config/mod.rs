@@ -114,6 +114,11 @@ pub struct CameraConfig {
     pub capture_width_px: u32,
     /// `v4l2`: capture height, px. Default 480.
     pub capture_height_px: u32,
+    /// `v4l2`: the camera's own frame rate, Hz, (0, 1000] (`VIDIOC_S_PARM`; the daemon
+    /// registers the newest frame once per `period-s`). At start-up the camera's automatic
+    /// exposure, gain, white balance and focus are also switched to manual at their current
+    /// values, each reported in the log. Default 30.
+    pub frame_rate_hz: f64,
     /// Camera calibration: an OpenCV or ROS `camera_info` YAML (fx, fy, cx, cy, plumb-bob
     /// k1, k2, p1, p2, k3, and the image size it was made at). When set, every frame's
     /// registration window is undistorted through a remap table built at start-up, and its
@@ -135,6 +140,7 @@ impl Default for CameraConfig {
             pixel_format: PixelFormat::Yuyv,
             capture_width_px: 640,
             capture_height_px: 480,
+            frame_rate_hz: 30.0,
             calibration: None,
         }
     }

@@ -141,6 +141,13 @@ impl Config {
             "[0, 10] s",
         )?;
         check_open(
+            "camera.frame-rate-hz",
+            self.camera.frame_rate_hz,
+            0.0,
+            1000.0,
+            "(0, 1000] Hz",
+        )?;
+        check_open(
             "vision.max-tilt-deg",
             v.max_tilt_deg,
             0.0,
