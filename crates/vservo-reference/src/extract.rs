@@ -31,7 +31,8 @@ pub const DEFAULT_MIN_OVERLAP: f64 = 0.0;
 pub struct ExtractConfig {
     /// Registration size N: frames are centre-cropped to N x N pixels (default 256, §6).
     pub size: usize,
-    /// Frame period in seconds (default 0.125, the paper's 125 ms).
+    /// Frame period in seconds (default 0.125, the paper's 125 ms): the time between frames
+    /// pushed with [`Extractor::push`], and the reference's nominal period.
     pub period_s: f64,
     /// Relay rule 1 (paper §3.3): when the POC peak against the current key/relay falls below
     /// this, the previous good frame becomes the relay. Default [`DEFAULT_RELAY_THRESHOLD`].
@@ -73,6 +74,10 @@ pub struct ExtractConfig {
     /// calibration's size, when it names one), and fx is the reference's focal length unless
     /// `focal_px` is given.
     pub calibration: Option<vservo_vision::Calibration>,
+    /// [`extract`]: a video's own frame times ([`FrameSource::frame_time`], ffmpeg's pts) in
+    /// place of `index · period_s` when the video has them (default true): a phone's variable
+    /// frame rate keeps its real times.
+    pub use_frame_times: bool,
 }
 
 impl ExtractConfig {
@@ -93,6 +98,7 @@ impl ExtractConfig {
             warm_start: true,
             registration: vservo_vision::Config::new(size, size),
             calibration: None,
+            use_frame_times: true,
         }
     }
 
@@ -202,6 +208,9 @@ pub struct Extractor {
     /// Frame index of the current key/relay and ξ of that frame.
     anchor: usize,
     anchor_xi: Feature,
+    /// Each frame's time, s, and the time of the frame being pushed.
+    t: Vec<f64>,
+    next_t: f64,
     xi: Vec<Feature>,
     peak: Vec<f64>,
     confidence: Vec<f64>,
@@ -253,6 +262,8 @@ impl Extractor {
             cur: vec![0; n],
             anchor: 0,
             anchor_xi: Feature::KEY,
+            t: Vec::new(),
+            next_t: 0.0,
             xi: Vec::new(),
             peak: Vec::new(),
             confidence: Vec::new(),
@@ -288,7 +299,27 @@ impl Extractor {
     /// [`ReferenceError::Vision`] for a textureless frame. After an error the extractor should
     /// be dropped.
     pub fn push(&mut self, frame: &ImageView<'_>) -> Result<Feature, ReferenceError> {
+        let t = self.xi.len() as f64 * self.cfg.period_s;
+        self.push_at(frame, t)
+    }
+
+    /// As [`Extractor::push`], for a frame taken `t_s` seconds after the first (a video's own
+    /// frame times); the times must increase.
+    ///
+    /// # Errors
+    /// As [`Extractor::push`]; [`ReferenceError::TimeNotIncreasing`] for a time not after the
+    /// previous frame's.
+    pub fn push_at(&mut self, frame: &ImageView<'_>, t_s: f64) -> Result<Feature, ReferenceError> {
         let index = self.xi.len();
+        let previous = self.t.last().copied();
+        if !t_s.is_finite() || previous.is_some_and(|p| t_s <= p) {
+            return Err(ReferenceError::TimeNotIncreasing {
+                index,
+                t: t_s,
+                previous: previous.unwrap_or(f64::NAN),
+            });
+        }
+        self.next_t = t_s;
         let (w, h) = (frame.width(), frame.height());
         match self.frame_size {
             None => self.frame_size = Some((w, h)),
@@ -457,7 +488,7 @@ impl Extractor {
         let mut good = (0..self.xi.len()).rev().filter(|&i| !self.bad[i]);
         let (g0, g1) = (good.next()?, good.next()?);
         let (a, b) = (self.xi[g0], self.xi[g1]);
-        let s = (self.xi.len() - g0) as f64 / (g0 - g1) as f64;
+        let s = (self.next_t - self.t[g0]) / (self.t[g0] - self.t[g1]);
         Some(Feature(a.0 + (a.0 - b.0) * s))
     }
 
@@ -477,6 +508,7 @@ impl Extractor {
     }
 
     fn record(&mut self, xi: Feature, peak: f64, confidence: f64, relay: usize, bad: bool) {
+        self.t.push(self.next_t);
         self.xi.push(xi);
         self.peak.push(peak);
         self.confidence.push(confidence.clamp(0.0, 1.0));
@@ -520,7 +552,7 @@ impl Extractor {
                 self.xi[j] = Feature(a.0 + (b.0 - a.0) * w);
             }
         }
-        let t: Vec<f64> = (0..n).map(|i| i as f64 * self.cfg.period_s).collect();
+        let t = std::mem::take(&mut self.t);
         let mut raw = vec![Feature::new(0.0, 0.0, 0.0, 0.0); n];
         let mut smoothed = raw.clone();
         for c in 0..4 {
@@ -653,8 +685,10 @@ pub fn overlap(rel: &Feature, n: usize) -> f64 {
 }
 
 /// Extracts a reference from every frame of `source` (paper §3.2-§3.3, §6.1), calling
-/// `progress(frames_done)` after each frame. The frame period is `cfg.period_s`; callers that
-/// want the video's own rate set it from [`FrameSource::period_s`] first.
+/// `progress(frames_done)` after each frame. Each frame's time is the video's own
+/// ([`FrameSource::frame_time`]) with [`ExtractConfig::use_frame_times`] when it has them,
+/// else `index · cfg.period_s`; callers that want the video's nominal rate set `period_s` from
+/// [`FrameSource::period_s`] first.
 ///
 /// # Errors
 /// Every [`ReferenceError`] of [`FrameSource::next_frame`], [`Extractor::push`] and
@@ -664,16 +698,29 @@ pub fn extract(
     cfg: ExtractConfig,
     mut progress: impl FnMut(usize),
 ) -> Result<Extraction, ReferenceError> {
+    let own_times = cfg.use_frame_times && source.has_frame_times();
+    let period = cfg.period_s;
     let mut ex = Extractor::new(cfg)?;
     let mut frame = GrayFrame::default();
     while source.next_frame(&mut frame)? {
         let index = ex.frames();
+        let t = if own_times {
+            source
+                .frame_time(index)
+                .ok_or_else(|| ReferenceError::BadFrame {
+                    path: source.path().to_path_buf(),
+                    index,
+                    message: "ffmpeg decoded more frames than the video lists times for".into(),
+                })?
+        } else {
+            index as f64 * period
+        };
         let view = frame.view().map_err(|e| ReferenceError::Vision {
             path: Default::default(),
             index,
             source: e,
         });
-        let pushed = view.and_then(|v| ex.push(&v));
+        let pushed = view.and_then(|v| ex.push_at(&v, t));
         pushed.map_err(|e| e.with_path(source.frame_path(index)))?;
         progress(ex.frames());
     }

@@ -122,6 +122,23 @@ impl FrameSource {
         self.period_s
     }
 
+    /// Frame `index`'s own time (s, from the first frame) for a video whose container stores
+    /// them (through ffmpeg: its pts, so a variable frame rate keeps its real times); `None`
+    /// for a folder, a Y4M file (a constant rate) or a frame past the times listed.
+    #[must_use]
+    pub fn frame_time(&self, index: usize) -> Option<f64> {
+        match &self.kind {
+            Kind::Ffmpeg(f) => f.times.as_ref()?.get(index).copied(),
+            _ => None,
+        }
+    }
+
+    /// Whether the source has its own frame times ([`FrameSource::frame_time`]).
+    #[must_use]
+    pub fn has_frame_times(&self) -> bool {
+        matches!(&self.kind, Kind::Ffmpeg(f) if f.times.is_some())
+    }
+
     /// Number of frames when known in advance (folder; Y4M and ffmpeg estimate it).
     #[must_use]
     pub fn len_hint(&self) -> Option<usize> {
@@ -348,7 +365,37 @@ struct Ffmpeg {
     height: usize,
     period_s: Option<f64>,
     frames_hint: Option<usize>,
+    /// Each frame's presentation time (s, from the first), when the container has them.
+    times: Option<Vec<f64>>,
     done: bool,
+}
+
+/// The presentation times of the video stream's frames (s, from the first, in presentation
+/// order): its packets' pts, sorted (packets come in decoding order). `None` when ffprobe
+/// lists none or one it cannot read (`N/A`: a stream without timestamps).
+fn frame_times(path: &Path) -> Option<Vec<f64>> {
+    let out = Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v:0"])
+        .args(["-show_entries", "packet=pts_time", "-of", "csv=p=0"])
+        .arg(path)
+        .stdin(Stdio::null())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())?;
+    let mut t: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| {
+            l.trim()
+                .trim_end_matches(',')
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+        })
+        .collect::<Option<_>>()?;
+    t.sort_by(f64::total_cmp);
+    let first = *t.first()?;
+    t.iter_mut().for_each(|v| *v -= first);
+    Some(t)
 }
 
 impl Ffmpeg {
@@ -392,10 +439,15 @@ impl Ffmpeg {
         };
         let period_s = rate(get("avg_frame_rate")).or_else(|| rate(get("r_frame_rate")));
         let frames_hint = get("nb_read_packets").and_then(|n| n.parse().ok());
+        let times = frame_times(path);
+        // Every decoded frame as it is (`passthrough`): for raw output ffmpeg would otherwise
+        // make the rate constant, duplicating and dropping the frames of a variable-rate video
+        // (a phone's).
         let mut child = Command::new("ffmpeg")
             .args(["-v", "error", "-nostdin", "-i"])
             .arg(path)
-            .args(["-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", "gray", "-"])
+            .args(["-map", "0:v:0", "-fps_mode", "passthrough"])
+            .args(["-f", "rawvideo", "-pix_fmt", "gray", "-"])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -425,6 +477,7 @@ impl Ffmpeg {
             height,
             period_s,
             frames_hint,
+            times,
             done: false,
         })
     }

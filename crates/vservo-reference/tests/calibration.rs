@@ -87,3 +87,39 @@ fn a_video_through_a_calibrated_lens_extracts_the_ideal_cameras_reference() {
     );
     assert!(e.to_string().contains("640"), "{e}");
 }
+
+/// Frame times pushed by hand must increase: a repeated or backward time (a broken video's
+/// timestamps) is an error naming the frame, not a reference with a zero interval.
+#[test]
+fn frame_times_that_do_not_increase_are_an_error_naming_the_frame() {
+    let mut renderer = Renderer::new(
+        Camera {
+            width: SIZE,
+            height: SIZE,
+            focal_px: F_PX,
+            supersample: 1,
+            noise_sigma: 1.0,
+        },
+        Texture::procedural(7),
+        3,
+    );
+    let mut frame = |i: usize| {
+        let mut img = vec![0u8; SIZE * SIZE];
+        renderer.render(&wire_pose(&pose(i)), &mut img);
+        img
+    };
+    let mut ex = Extractor::new(ExtractConfig::new(SIZE)).unwrap();
+    for (i, t) in [(0, 0.0), (1, 0.1)] {
+        ex.push_at(&ImageView::new(SIZE, SIZE, &frame(i)).unwrap(), t)
+            .unwrap();
+    }
+    for bad in [0.1, 0.05, f64::NAN] {
+        let e = ex
+            .push_at(&ImageView::new(SIZE, SIZE, &frame(2)).unwrap(), bad)
+            .unwrap_err();
+        assert!(
+            matches!(e, ReferenceError::TimeNotIncreasing { index: 2, .. }),
+            "{e}"
+        );
+    }
+}

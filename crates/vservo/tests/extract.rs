@@ -459,3 +459,62 @@ fn extract_estimates_the_camera_tilt_and_warns_past_the_bound() {
     }
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// Issue 14: a teaching video with a variable frame rate (a phone's) keeps its real frame
+/// times (ffmpeg's pts): frames of the spiral with some dropped, their times in an MKV, come
+/// out at their own times, each ξ the truth of its own frame; `--period` makes the times
+/// `k·period` instead.
+#[test]
+fn extract_keeps_the_real_frame_times_of_a_variable_rate_video() {
+    require_ffmpeg();
+    let spiral = bank().join("videos/spiral");
+    let truth = truth(&spiral);
+    let d = tmp("vfr");
+    // Frames 0..24 of the spiral without every third from 3: gaps of 125 and 250 ms.
+    let kept: Vec<usize> = (0..24).filter(|k| k % 3 != 0 || *k == 0).collect();
+    // The frames at 8 fps, then a `select` that drops every third from 3 and keeps the
+    // others' timestamps (a variable-rate stream in an MKV, lossless).
+    let mkv = d.join("vfr.mkv");
+    let o = Command::new("ffmpeg")
+        .args(["-v", "error", "-y", "-framerate", "8", "-i"])
+        .arg(spiral.join("frame_%04d.png"))
+        .args(["-vf", "select='lt(n\\,24)*(eq(n\\,0)+gt(mod(n\\,3)\\,0))'"])
+        .args(["-fps_mode", "vfr", "-c:v", "ffv1", "-pix_fmt", "gray"])
+        .arg(&mkv)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "ffmpeg: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let out = d.join("ref.csv");
+    let o = extract(&mkv, &out, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("frame times the video's own"), "{err}");
+    let r = Reference::load(&out).unwrap();
+    assert_eq!(
+        r.len(),
+        kept.len(),
+        "one row per frame of the video, none duplicated"
+    );
+    let mut worst = 0.0f64;
+    for (s, &k) in r.samples().iter().zip(&kept) {
+        assert!(
+            (s.t - k as f64 * 0.125).abs() < 2e-3,
+            "frame {k}: t {} s",
+            s.t
+        );
+        let t = truth[k];
+        worst = worst.max((s.xi.0[0] - t[0]).hypot(s.xi.0[1] - t[1]));
+    }
+    println!("variable-rate spiral: max |e_xy| {worst:.3} px at the frames' own times");
+    assert!(worst < 0.2, "{worst}");
+    // A period given by hand: k·period.
+    let o = extract(&mkv, &out, &["--period", "0.125"]);
+    assert!(o.status.success());
+    let r = Reference::load(&out).unwrap();
+    assert!((r.samples()[3].t - 0.375).abs() < 1e-9);
+    std::fs::remove_dir_all(&d).ok();
+}

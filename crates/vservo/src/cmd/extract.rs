@@ -25,7 +25,9 @@ pub struct Args {
     /// a flag given on the command line wins over the file.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Frame period in seconds, (0, 10] (default: the video's own rate; 0.125 for a folder).
+    /// Frame period in seconds, (0, 10]: frame k at k·period (default: a video's own frame
+    /// times, its pts, so a variable frame rate keeps them; its rate without; 0.125 for a
+    /// folder).
     #[arg(long, value_parser = positive_up_to(10.0))]
     pub period: Option<f64>,
     /// Registration size N: frames are centre-cropped to N x N, [32, 4096] (default 256).
@@ -93,6 +95,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .or(file.period_s)
         .or(source.period_s())
         .unwrap_or(FOLDER_PERIOD_S);
+    // A period given by hand wins over the video's own frame times (its timestamps may be
+    // what is wrong).
+    cfg.use_frame_times = args.period.is_none() && file.period_s.is_none();
+    let own_times = cfg.use_frame_times && source.has_frame_times();
     cfg.relay_threshold = args
         .relay_threshold
         .or(file.relay_threshold)
@@ -156,12 +162,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     reference.save(&args.output)?;
     eprintln!(
-        "{}: {} frames, {:.3} s, {} relay(s), filter {}",
+        "{}: {} frames, {:.3} s, {} relay(s), filter {}, frame times {}",
         args.output.display(),
         reference.len(),
         reference.duration(),
         ex.relays.len(),
-        reference.metadata().filter
+        reference.metadata().filter,
+        if own_times {
+            "the video's own (pts)"
+        } else {
+            "index × period"
+        }
     );
     match ex.mount_tilt_deg {
         Some(t) if t > max_tilt => eprintln!(
