@@ -14,6 +14,7 @@
 pub mod kinematics;
 pub mod loopback;
 pub mod pose_log;
+pub mod realism;
 pub mod render;
 pub mod server;
 pub mod ur;

@@ -102,6 +102,24 @@ struct Args {
     /// Fault: keep the lens covered this long (default: for ever).
     #[arg(long)]
     occlude_for: Option<f64>,
+    /// A real camera's nuisances on every frame (the realism bank's workshop video): the light
+    /// dims to 65 % and back over 8 s with a turning ±20 % shading ramp, 20 ms exposure blur
+    /// from the arm's velocity, a hand crossing the view for 2 s every 10 s, JPEG quality 60.
+    /// The options below change one of them.
+    #[arg(long)]
+    realism: bool,
+    /// Nuisance: how far the light dims, 0..1 (0 = steady).
+    #[arg(long)]
+    light_swing: Option<f64>,
+    /// Nuisance: exposure in ms (motion blur from the arm's velocity; 0 = none).
+    #[arg(long)]
+    exposure_ms: Option<f64>,
+    /// Nuisance: radius of the crossing occluder as a fraction of the view (0 = none).
+    #[arg(long)]
+    occluder_radius: Option<f64>,
+    /// Nuisance: JPEG quality 1..=100 of every frame (0 = none).
+    #[arg(long)]
+    jpeg_quality: Option<u8>,
     #[command(flatten)]
     ur: ur::UrArgs,
     /// The pre-shared key (32 bytes, mode 0600; `vservo keygen FILE`) a controller must prove.
@@ -170,6 +188,7 @@ fn main() -> anyhow::Result<()> {
         supersample: args.supersample,
         noise_sigma: args.noise,
     };
+    cfg.nuisances = nuisances(&args)?;
     cfg.camera_period_s = args.camera_period;
     cfg.capture_latency_s = args.capture_latency;
     cfg.robot.lag_s = args.lag;
@@ -237,4 +256,36 @@ async fn shutdown_signal() {
             tokio::signal::ctrl_c().await.ok();
         }
     }
+}
+
+/// The camera's nuisances of `--realism` and the options that change one of them.
+fn nuisances(args: &Args) -> anyhow::Result<sim_robot::realism::Nuisances> {
+    let mut n = if args.realism {
+        sim_robot::realism::Nuisances::realism()
+    } else {
+        sim_robot::realism::Nuisances::default()
+    };
+    if let Some(v) = args.light_swing {
+        anyhow::ensure!((0.0..=1.0).contains(&v), "--light-swing {v}: expected 0..1");
+        n.light_swing = v;
+    }
+    if let Some(v) = args.exposure_ms {
+        anyhow::ensure!(
+            (0.0..=1000.0).contains(&v),
+            "--exposure-ms {v}: expected 0..1000"
+        );
+        n.exposure_s = v * 1e-3;
+    }
+    if let Some(v) = args.occluder_radius {
+        anyhow::ensure!(
+            (0.0..=0.5).contains(&v),
+            "--occluder-radius {v}: expected 0..0.5"
+        );
+        n.occluder_radius = v;
+    }
+    if let Some(v) = args.jpeg_quality {
+        anyhow::ensure!(v <= 100, "--jpeg-quality {v}: expected 0..100");
+        n.jpeg_quality = v;
+    }
+    Ok(n)
 }

@@ -21,7 +21,9 @@ use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vservo_proto::Pose;
+use vservo_proto::{Pose, Twist};
+
+use crate::realism::Nuisances;
 
 /// Pinhole camera model and sensor of the virtual camera.
 #[derive(Debug, Clone, PartialEq)]
@@ -54,6 +56,9 @@ impl Default for Camera {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum RenderError {
+    /// The JPEG nuisance's round trip failed.
+    #[error("JPEG: {0}")]
+    Jpeg(String),
     /// The texture file could not be read or decoded.
     #[error("texture {path}: {source}")]
     Texture {
@@ -249,11 +254,15 @@ impl Renderer {
     /// # Panics
     /// If `out.len()` is not width×height.
     pub fn render_exact(&self, pose: &Pose, out: &mut [f32]) {
+        self.render_exact_sampled(pose, self.camera.supersample, out);
+    }
+
+    /// As [`Renderer::render_exact`] with `supersample` sub-samples per pixel and axis.
+    fn render_exact_sampled(&self, pose: &Pose, supersample: usize, out: &mut [f32]) {
         let Camera {
             width,
             height,
             focal_px,
-            supersample,
             ..
         } = self.camera;
         assert_eq!(
@@ -300,6 +309,57 @@ impl Renderer {
             };
             *o = (f64::from(e) + noise).round().clamp(0.0, 255.0) as u8;
         }
+    }
+
+    /// Renders the view at `pose` as a real camera would at time `t_s` (s since the session
+    /// began) moving at `velocity`: the exposure's motion blur, the light, the shading and
+    /// the occluder of `nuisances`, sensor noise, then JPEG. With [`Nuisances::default`] it is
+    /// [`Renderer::render`].
+    ///
+    /// # Errors
+    /// [`RenderError::Jpeg`] if the JPEG round trip fails (never for a valid frame).
+    ///
+    /// # Panics
+    /// If `out.len()` is not width×height.
+    pub fn render_real(
+        &mut self,
+        pose: &Pose,
+        velocity: &Twist,
+        t_s: f64,
+        nuisances: &Nuisances,
+        out: &mut [u8],
+    ) -> Result<(), RenderError> {
+        let (w, h) = (self.camera.width, self.camera.height);
+        let half = (w.min(h) as f64) / 2.0;
+        let poses = nuisances.exposure_poses(pose, velocity, self.camera.focal_px, half);
+        // The exposure's poses share the pixel's sub-samples (the blur averages them anyway):
+        // a blurred frame costs no more than a sharp one, so the camera keeps its rate.
+        let s = self.camera.supersample.max(1);
+        let per_pose = ((s * s) as f64 / poses.len() as f64)
+            .sqrt()
+            .round()
+            .max(1.0) as usize;
+        let mut acc = vec![0f32; out.len()];
+        let mut one = vec![0f32; out.len()];
+        for p in &poses {
+            self.render_exact_sampled(p, per_pose, &mut one);
+            for (a, &v) in acc.iter_mut().zip(&one) {
+                *a += v;
+            }
+        }
+        let k = 1.0 / poses.len() as f32;
+        acc.iter_mut().for_each(|a| *a *= k);
+        nuisances.apply_light_and_occluder(&mut acc, w, h, t_s);
+        let sigma = self.camera.noise_sigma;
+        for (o, &e) in out.iter_mut().zip(&acc) {
+            let noise = if sigma > 0.0 {
+                sigma * gaussian(&mut self.rng)
+            } else {
+                0.0
+            };
+            *o = (f64::from(e) + noise).round().clamp(0.0, 255.0) as u8;
+        }
+        nuisances.apply_jpeg(out, w, h).map_err(RenderError::Jpeg)
     }
 
     /// Renders an occluded view: a uniform dark frame with sensor noise only (a covered lens).

@@ -48,9 +48,20 @@ fn taught_pose(t: f64) -> Pose {
 
 /// One `vservo run` against a fresh sim-robot; returns the analysis.
 fn run(dir: &Path, teaching: &Teaching, name: &str, control: &str) -> RunAnalysis {
+    run_with(dir, teaching, name, control, &[])
+}
+
+/// As [`run`], with sim-robot started with `sim_args` (its camera's nuisances).
+fn run_with(
+    dir: &Path,
+    teaching: &Teaching,
+    name: &str,
+    control: &str,
+    sim_args: &[&str],
+) -> RunAnalysis {
     let pose_log = dir.join(format!("pose-{name}.csv"));
     let telemetry = dir.join(format!("telemetry-{name}.csv"));
-    let sim = SimRobot::start(&KEY, &pose_log);
+    let sim = SimRobot::start_with(&KEY, &pose_log, "127.0.0.1:0", sim_args);
     let config = dir.join(format!("{name}.toml"));
     std::fs::write(
         &config,
@@ -220,6 +231,82 @@ fn feedforward_beats_feedback_like_figs_13_14_and_the_measurement_matches_the_tr
             "{name}: ξ_c vs truth θ RMS {}°",
             m[3].to_degrees()
         );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Mean POC peak of the measurements a run's telemetry holds (one row per tick: the rows whose
+/// capture time changes).
+fn mean_peak(telemetry: &Path) -> f64 {
+    let text = std::fs::read_to_string(telemetry).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (capture, peak) = (col("capture_us"), col("peak"));
+    let (mut last, mut sum, mut n) = ("", 0.0, 0usize);
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        if f[capture] != last && f[capture] != "0" {
+            last = f[capture];
+            if let Ok(p) = f[peak].parse::<f64>() {
+                sum += p;
+                n += 1;
+            }
+        }
+    }
+    sum / n.max(1) as f64
+}
+
+/// Issue 14: the whole loop under a real camera's nuisances (sim-robot `--realism`: the light
+/// dimming to 65 % with a turning shading ramp, 20 ms exposure blur from the arm's velocity,
+/// a hand crossing the view from 5 s, JPEG 60): both feedforward modes keep tracking, within
+/// the clean runs' bounds, and the measurement stays near the truth. The nuisances did reach
+/// the camera: the POC peaks are lower than a clean camera's.
+#[test]
+fn the_loop_tracks_under_a_real_cameras_nuisances() {
+    let dir = vservo_testkit::temp_dir("closed-loop-realism");
+    let teaching = vservo_testkit::teach(&dir, TEACH_S, taught_pose);
+    let clean = run(
+        &dir,
+        &teaching,
+        "preview-clean",
+        "mode = \"preview\"\nfeedforward = true",
+    );
+    let clean_peak = mean_peak(&dir.join("telemetry-preview-clean.csv"));
+    for (name, control, bound_px) in [
+        (
+            "preview-realism",
+            "mode = \"preview\"\nfeedforward = true",
+            0.1,
+        ),
+        ("paper-realism", "mode = \"paper\"\nfeedforward = true", 3.0),
+    ] {
+        let a = run_with(&dir, &teaching, name, control, &["--realism"]);
+        let m = a.measurement_rms;
+        let peak = mean_peak(&dir.join(format!("telemetry-{name}.csv")));
+        println!(
+            "{name}: tracking RMS ξx {:.4} ξy {:.4} px (clean preview {:.4} {:.4}); ξ_c vs truth \
+             ξx {:.4} ξy {:.4} px, 1/κ {:.4} %; mean peak {peak:.3} (clean {clean_peak:.3})",
+            a.tracking_rms[0],
+            a.tracking_rms[1],
+            clean.tracking_rms[0],
+            clean.tracking_rms[1],
+            m[0],
+            m[1],
+            m[2] * 100.0
+        );
+        assert!(
+            peak < 0.9 * clean_peak,
+            "{name}: peaks {peak:.3} against {clean_peak:.3}: the nuisances are not on"
+        );
+        for k in 0..2 {
+            assert!(
+                a.tracking_rms[k] < bound_px,
+                "{name}: tracking RMS {:.4} px > {bound_px}",
+                a.tracking_rms[k]
+            );
+        }
+        assert!(m[0].hypot(m[1]) < 0.1, "{name}: ξ_c vs truth {m:?}");
     }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -19,10 +19,11 @@ use std::time::{Duration, Instant};
 
 use tokio::net::TcpListener;
 use tracing::{info, warn};
-use vservo_proto::{Pose, Psk, now_us};
+use vservo_proto::{Pose, Psk, Twist, now_us};
 
 use crate::kinematics::{Robot, RobotParams, START_POSE};
 use crate::pose_log;
+use crate::realism::Nuisances;
 use crate::render::{Camera, Renderer, Texture};
 use session::connection;
 
@@ -68,6 +69,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Injected faults.
     pub faults: Faults,
+    /// A real camera's nuisances on every frame (none by default; [`Nuisances::realism`]).
+    pub nuisances: Nuisances,
     /// Largest payload accepted from the controller, bytes. Default 64 KiB.
     pub max_payload: u32,
     /// Where to log the true pose at the state rate (CSV), if anywhere.
@@ -111,6 +114,7 @@ impl SimConfig {
             texture,
             seed: 1,
             faults: Faults::default(),
+            nuisances: Nuisances::default(),
             max_payload: 64 << 10,
             pose_log: None,
             name: "sim-robot".into(),
@@ -160,6 +164,15 @@ impl Shared {
         match &self.camera_of {
             Some(pose) => pose(),
             None => self.robot().pose(),
+        }
+    }
+
+    /// The camera's velocity now (for the exposure's motion blur; none for a camera-only
+    /// server, which knows only the pose).
+    fn camera_velocity(&self) -> Twist {
+        match &self.camera_of {
+            Some(_) => Twist::default(),
+            None => self.robot().velocity(),
         }
     }
 }

@@ -419,6 +419,7 @@ async fn serve(
                 frame_seq += 1;
                 let capture_time_us = cfg.robot_now_us();
                 let pose = shared.camera_pose();
+                let velocity = shared.camera_velocity();
                 let (tx, shared, seq) = (tx.clone(), shared.clone(), frame_seq);
                 let deliver_at = tokio::time::Instant::now() + Duration::from_secs_f64(cfg.capture_latency_s);
                 tokio::spawn(async move {
@@ -426,7 +427,11 @@ async fn serve(
                         let cam = shared.cfg.camera.clone();
                         let mut pixels = vec![0u8; cam.width * cam.height];
                         let mut r = shared.renderer.lock().unwrap_or_else(PoisonError::into_inner);
-                        if occluded { r.render_occluded(&mut pixels) } else { r.render(&pose, &mut pixels) }
+                        if occluded {
+                            r.render_occluded(&mut pixels);
+                        } else if let Err(e) = r.render_real(&pose, &velocity, since, &shared.cfg.nuisances, &mut pixels) {
+                            tracing::warn!("camera frame {seq}: {e}");
+                        }
                         CameraFrame { seq, capture_time_us, width: cam.width as u32, height: cam.height as u32, pixels }
                     })
                     .await;

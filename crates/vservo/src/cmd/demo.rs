@@ -84,6 +84,12 @@ pub struct Args {
     /// Demo settings (TOML, as config/demo.toml). Default: the built-in copy.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Run the loop under a real camera's nuisances (sim-robot's `--realism`: a light
+    /// dimming to 65 % and back with a turning shading ramp, 20 ms exposure blur from the
+    /// arm's velocity, a hand crossing the view for 2 s every 10 s, JPEG quality 60). The
+    /// teaching video stays clean: the reference was taught in good conditions.
+    #[arg(long)]
+    pub realism: bool,
 }
 
 /// demo.toml.
@@ -94,6 +100,9 @@ struct Settings {
     sim: Sim,
     analysis: Analysis,
     daemon: toml::Table,
+    /// `--realism` (not a demo.toml key).
+    #[serde(skip)]
+    realism: bool,
 }
 
 /// demo.toml `[teach]`.
@@ -308,6 +317,9 @@ fn run_once(
     sim.robot.lag_s = s.sim.lag_s;
     sim.seed = s.sim.seed;
     sim.pose_log = Some(pose_log.clone());
+    if s.realism {
+        sim.nuisances = sim_robot::realism::Nuisances::realism();
+    }
     let robot = Loopback::start(sim).context("cannot start sim-robot on loopback")?;
     let addr = robot.addr();
 
@@ -398,6 +410,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(t) = args.trajectory {
         s.teach.trajectory = t;
     }
+    s.realism = args.realism;
     if let Some(d) = args.duration {
         if !(d > s.analysis.transient_s && d <= 120.0) {
             bail!(
@@ -531,6 +544,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "relays": taught.relays,
         "z0_estimate": z0_estimate,
         "z0_true": z0_true,
+        "realism": s.realism,
     });
     std::fs::write(
         out.join("summary.json"),
