@@ -48,6 +48,22 @@ fn require_ffmpeg() {
     );
 }
 
+/// Encodes `dir`'s `frame_%04d.png` at 8 frames/s into `out` with ffmpeg's `options`.
+fn encode_at_8_fps(dir: &Path, options: &[&str], out: &Path) {
+    let o = Command::new("ffmpeg")
+        .args(["-v", "error", "-y", "-framerate", "8", "-i"])
+        .arg(dir.join("frame_%04d.png"))
+        .args(options)
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "ffmpeg: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 /// A Y4M (C420jpeg or Cmono) of the first `n` frames of `dir`.
 fn write_y4m(dir: &Path, n: usize, mono: bool, out: &Path) {
     let mut bytes = Vec::new();
@@ -141,17 +157,10 @@ fn extract_from_lossy_mp4_meets_the_spiral_bound() {
     let spiral = bank().join("videos/spiral");
     let d = tmp("mp4");
     let mp4 = d.join("spiral.mp4");
-    let o = Command::new("ffmpeg")
-        .args(["-v", "error", "-y", "-framerate", "8", "-i"])
-        .arg(spiral.join("frame_%04d.png"))
-        .args(["-c:v", "libx264", "-crf", "18", "-pix_fmt", "yuv420p"])
-        .arg(&mp4)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "ffmpeg: {}",
-        String::from_utf8_lossy(&o.stderr)
+    encode_at_8_fps(
+        &spiral,
+        &["-c:v", "libx264", "-crf", "18", "-pix_fmt", "yuv420p"],
+        &mp4,
     );
     let out = d.join("ref.csv");
     let o = extract(&mp4, &out, &[]);
@@ -475,18 +484,19 @@ fn extract_keeps_the_real_frame_times_of_a_variable_rate_video() {
     // The frames at 8 fps, then a `select` that drops every third from 3 and keeps the
     // others' timestamps (a variable-rate stream in an MKV, lossless).
     let mkv = d.join("vfr.mkv");
-    let o = Command::new("ffmpeg")
-        .args(["-v", "error", "-y", "-framerate", "8", "-i"])
-        .arg(spiral.join("frame_%04d.png"))
-        .args(["-vf", "select='lt(n\\,24)*(eq(n\\,0)+gt(mod(n\\,3)\\,0))'"])
-        .args(["-fps_mode", "vfr", "-c:v", "ffv1", "-pix_fmt", "gray"])
-        .arg(&mkv)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "ffmpeg: {}",
-        String::from_utf8_lossy(&o.stderr)
+    encode_at_8_fps(
+        &spiral,
+        &[
+            "-vf",
+            "select='lt(n\\,24)*(eq(n\\,0)+gt(mod(n\\,3)\\,0))'",
+            "-fps_mode",
+            "vfr",
+            "-c:v",
+            "ffv1",
+            "-pix_fmt",
+            "gray",
+        ],
+        &mkv,
     );
     let out = d.join("ref.csv");
     let o = extract(&mkv, &out, &[]);
