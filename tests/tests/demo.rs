@@ -37,7 +37,11 @@ fn demo_writes_the_summary_and_feedforward_beats_feedback() {
         k.sort();
         k
     };
-    assert_eq!(keys(&s), ["relays", "runs", "z0_estimate", "z0_true"]);
+    assert_eq!(
+        keys(&s),
+        ["realism", "relays", "runs", "z0_estimate", "z0_true"]
+    );
+    assert_eq!(s["realism"], false, "no --realism: a clean camera");
     assert_eq!(keys(&s["runs"]), ["feedback", "feedforward", "preview"]);
     let component = |run: &str, stat: &str, c: &str| -> f64 {
         s["runs"][run][stat][c]
