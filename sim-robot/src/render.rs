@@ -300,8 +300,13 @@ impl Renderer {
     pub fn render(&mut self, pose: &Pose, out: &mut [u8]) {
         let mut exact = vec![0f32; out.len()];
         self.render_exact(pose, &mut exact);
+        self.sense(&exact, out);
+    }
+
+    /// The sensor: `exact` plus Gaussian noise, quantised to 8 bits into `out`.
+    fn sense(&mut self, exact: &[f32], out: &mut [u8]) {
         let sigma = self.camera.noise_sigma;
-        for (o, &e) in out.iter_mut().zip(&exact) {
+        for (o, &e) in out.iter_mut().zip(exact) {
             let noise = if sigma > 0.0 {
                 sigma * gaussian(&mut self.rng)
             } else {
@@ -350,15 +355,7 @@ impl Renderer {
         let k = 1.0 / poses.len() as f32;
         acc.iter_mut().for_each(|a| *a *= k);
         nuisances.apply_light_and_occluder(&mut acc, w, h, t_s);
-        let sigma = self.camera.noise_sigma;
-        for (o, &e) in out.iter_mut().zip(&acc) {
-            let noise = if sigma > 0.0 {
-                sigma * gaussian(&mut self.rng)
-            } else {
-                0.0
-            };
-            *o = (f64::from(e) + noise).round().clamp(0.0, 255.0) as u8;
-        }
+        self.sense(&acc, out);
         nuisances.apply_jpeg(out, w, h).map_err(RenderError::Jpeg)
     }
 
