@@ -189,6 +189,9 @@ fn main() -> anyhow::Result<()> {
         noise_sigma: args.noise,
     };
     cfg.nuisances = nuisances(&args)?;
+    if cfg.nuisances.any() {
+        tracing::info!("camera nuisances: {:?}", cfg.nuisances);
+    }
     cfg.camera_period_s = args.camera_period;
     cfg.capture_latency_s = args.capture_latency;
     cfg.robot.lag_s = args.lag;

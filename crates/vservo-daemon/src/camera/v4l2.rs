@@ -15,7 +15,6 @@ use std::time::{Duration, Instant};
 use crate::clock::now_us;
 
 mod controls;
-pub use controls::{Outcome as ControlOutcome, Report as ControlReport};
 
 use super::FrameSink;
 use crate::camera::Frame;

@@ -83,7 +83,7 @@ pub(super) trait Controls {
 
 /// What locking one control did.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum Outcome {
+pub(super) enum Outcome {
     /// Switched off (or already off); the manual value in use, when the device reports one.
     Locked {
         /// The manual control and its value, e.g. `("exposure_absolute", 156)`.
@@ -97,11 +97,11 @@ pub enum Outcome {
 
 /// One control's report, for the log.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Report {
+pub(super) struct Report {
     /// The control, e.g. `auto exposure`.
-    pub name: &'static str,
+    pub(super) name: &'static str,
     /// What happened.
-    pub outcome: Outcome,
+    pub(super) outcome: Outcome,
 }
 
 impl std::fmt::Display for Report {
