@@ -13,10 +13,10 @@ use std::sync::LazyLock;
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
-    KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, accumulate, flush, grid_bounds,
-    robust_sigma, solve, weight,
+    KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, grid_bounds, robust_sigma, solve,
+    weight,
 };
-use crate::warp::bicubic;
+use crate::warp::bicubic_inside;
 
 /// A homography key → current in centred pixel coordinates, row-major, `h[8] = 1`.
 pub(crate) type Homography = [f64; 9];
@@ -153,6 +153,27 @@ fn ratio_table() -> &'static RatioTable {
     &TABLE
 }
 
+/// The ratio `s` of [`Radial::distort`] (`s + a·s³ = 1`, `a = k·|p|²/R²`) in f32 and without
+/// a table, for the fine level's positions loop to vectorise: three Newton steps from
+/// `(1 + 2a)/(1 + 3a)` (which has the root's series to a², error 3a³). Within 1e-4 px of the
+/// root at 225 px (a 256² view's corners) over `a` in `[−0.139, 0.6]`, f32's own rounding
+/// there being ~3e-5 px (unit test); `a` is clamped to that range as [`Radial::distort`]'s
+/// table clamps to its own.
+#[inline(always)]
+fn distort_ratio(a: f32) -> f32 {
+    let a = a.clamp(RATIO_FOLD_NEAR as f32, RATIO_HI as f32);
+    let mut s = (1.0 + 2.0 * a) / (1.0 + 3.0 * a);
+    for _ in 0..3 {
+        s -= (s + a * s * s * s - 1.0) / (1.0 + 3.0 * a * s * s);
+    }
+    s
+}
+
+/// The lowest `a` of [`distort_ratio`]: just inside the fold of `U` at −4/27, where the root
+/// is double and Newton's steps slow down; the farthest a 256² view's corner reaches at
+/// |k| ≤ [`MAX_RADIAL_K`].
+const RATIO_FOLD_NEAR: f64 = -0.139;
+
 /// Result of [`refine_homography`].
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RefinedH {
@@ -197,33 +218,21 @@ pub(crate) fn refine_homography(
     let mut radial = radial.map(|k| Radial::new(k, w, h));
     let (mut gain, mut offset) = (gain0, offset0);
     let mut iterations = 0;
-    let stride = p.stride.max(1);
     scratch.occlusion.clear();
     let mut occlusion_looked = !p.occlusion;
     let (mut max_iter, mut it) = (p.max_iter, 0);
     while it < max_iter {
         it += 1;
-        let total = match radial {
-            None => sample_h(
-                level,
-                cur,
-                cur_usable,
-                &hm,
-                stride,
-                p.margin,
-                &mut scratch.samples,
-            ),
-            Some(rad) => sample_radial(
-                level,
-                cur,
-                cur_usable,
-                &hm,
-                rad,
-                stride,
-                p.margin,
-                &mut scratch.samples,
-            ),
-        };
+        let total = sample_grid(
+            level,
+            cur,
+            cur_usable,
+            &hm,
+            radial,
+            p.margin.1,
+            (&mut scratch.pos_x, &mut scratch.pos_y),
+            &mut scratch.samples,
+        );
         scratch.occlusion.retain(&mut scratch.samples);
         let n = scratch.samples.len();
         if n < 256 || n < total / 10 {
@@ -352,6 +361,11 @@ pub(crate) fn refine_homography(
 /// One weighted Gauss-Newton step's solution over `scratch.samples` with the Jacobian row `jac`
 /// of each sample (given its steepest-descent entry), and the photometric moments; `None` for
 /// the step when the normal equations are singular.
+///
+/// In blocks of [`BLOCK`] samples: first each sample's row `√w·J` and `√w·e` into columns,
+/// then `JᵀWJ` and `JᵀWe` as dot products of whole columns (they vectorise), added to the f64
+/// sums per block to keep their precision. A 9x9 outer product per sample held 90 partial sums,
+/// more than the registers, and took 20 ns a sample (issue 16).
 fn normal_step<const N: usize>(
     level: &KeyLevel,
     scratch: &Scratch,
@@ -363,159 +377,143 @@ fn normal_step<const N: usize>(
 ) -> (Option<[f64; N]>, Moments) {
     let mut hess = [[0.0f64; N]; N];
     let mut rhs = [0.0f64; N];
-    let mut row_h = [[0.0f32; N]; N];
-    let mut row_b = [0.0f32; N];
+    let mut cols = [[0.0f32; BLOCK]; N];
+    let mut res = [0.0f32; BLOCK];
     let mut moments = Moments::default();
-    for (k, s) in scratch.samples.iter().enumerate() {
-        let iu = s.i as usize;
-        let e = gf * s.v + of - level.rkey[iu];
-        let wt = weight(robust, e, sigma);
-        if wt == 0.0 {
-            continue;
+    for block in scratch.samples.chunks(BLOCK) {
+        let mut m = 0;
+        for s in block {
+            let iu = s.i as usize;
+            let e = gf * s.v + of - level.rkey[iu];
+            let wt = weight(robust, e, sigma);
+            if wt == 0.0 {
+                continue;
+            }
+            let sw = wt.sqrt();
+            let j = jac(s, level.sd[iu]);
+            for (c, &jr) in cols.iter_mut().zip(&j) {
+                c[m] = sw * jr;
+            }
+            res[m] = sw * e;
+            moments.add(wt, s.v, level.rkey[iu]);
+            m += 1;
         }
-        let j = jac(s, level.sd[iu]);
-        accumulate(&j, wt, e, &mut row_h, &mut row_b);
-        moments.add(wt, s.v, level.rkey[iu]);
-        if k % 256 == 255 {
-            flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
+        for r in 0..N {
+            let cr = &cols[r][..m];
+            rhs[r] += f64::from(dot(cr, &res[..m]));
+            for c in r..N {
+                hess[r][c] += f64::from(dot(cr, &cols[c][..m]));
+            }
         }
     }
-    flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
     (solve::<N, N>(&hess, &rhs), moments)
 }
 
-/// Samples the current image at `H·q` for the grid's key pixels `q` (the numerators and the
-/// denominator advanced by `stride` columns per step); returns the number of grid pixels
-/// eligible, sampled or not (outside the overlap).
-fn sample_h(
-    level: &KeyLevel,
-    cur: &[f32],
-    cur_usable: Option<&[bool]>,
-    hm: &Homography,
-    stride: usize,
-    margin: (usize, usize),
-    out: &mut Vec<Sample>,
-) -> usize {
-    let (w, h) = (level.w, level.h);
-    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-    out.clear();
-    let mut total = 0usize;
-    let st = stride as f64;
-    let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
-    for y in (m..h - m).step_by(stride) {
-        let v = y as f64 - cy;
-        let u0 = m as f64 - cx;
-        let mut nx = hm[0] * u0 + hm[1] * v + hm[2];
-        let mut ny = hm[3] * u0 + hm[4] * v + hm[5];
-        let mut nz = hm[6] * u0 + hm[7] * v + hm[8];
-        for x in (m..w - m).step_by(stride) {
-            let (ax, ay, az) = (nx, ny, nz);
-            nx += hm[0] * st;
-            ny += hm[3] * st;
-            nz += hm[6] * st;
-            let i = y * w + x;
-            if level.weak(i, level.selective) {
-                continue;
-            }
-            total += 1;
-            if !level.usable[i] || az <= 1e-6 {
-                continue;
-            }
-            let rz = 1.0 / az;
-            push_sample(
-                level,
-                cur,
-                cur_usable,
-                (x, y),
-                (ax * rz + cx, ay * rz + cy),
-                (lo, hi_x, hi_y),
-                out,
-            );
+/// Samples per block of [`normal_step`]: its f32 dot products stay well within f32's precision
+/// (as the per-256 flush of [`crate::refine`]'s sums), and its columns in the L1 cache.
+const BLOCK: usize = 256;
+
+/// `Σ a·b` in eight lanes (the compiler vectorises the fixed-width chunks).
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.as_chunks::<8>();
+    let (cb, rb) = b.as_chunks::<8>();
+    for (x, y) in ca.iter().zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
         }
     }
-    total
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f32>() + tail
 }
 
-/// As [`sample_h`], at `U⁻¹(H·U(q))`.
+/// Samples the current image at `H·q` for the key pixels `q` of the level's grid
+/// ([`KeyLevel::grid`]), or at `U⁻¹(H·U(q))` with `radial`; returns the number of grid pixels,
+/// sampled or not (outside the overlap).
+///
+/// In two passes: the positions (in f32, exact to ~1e-5 px over a 256² view; branch-free, so
+/// the loop vectorises), then the gather. One loop doing both, in f64 and with the ratio
+/// table of [`Radial::distort`], took 55 ns a sample, these two 19 ns (issue 16).
 #[allow(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
-fn sample_radial(
+fn sample_grid(
     level: &KeyLevel,
     cur: &[f32],
     cur_usable: Option<&[bool]>,
     hm: &Homography,
-    rad: Radial,
-    stride: usize,
-    margin: (usize, usize),
+    radial: Option<Radial>,
+    margin: usize,
+    (pos_x, pos_y): (&mut Vec<f32>, &mut Vec<f32>),
     out: &mut Vec<Sample>,
 ) -> usize {
-    let (w, h) = (level.w, level.h);
-    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-    out.clear();
-    let mut total = 0usize;
-    let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
-    for y in (m..h - m).step_by(stride) {
-        for x in (m..w - m).step_by(stride) {
-            let i = y * w + x;
-            if level.weak(i, level.selective) {
-                continue;
-            }
-            total += 1;
-            if !level.usable[i] {
-                continue;
-            }
-            let (uu, vu) = rad.undistort(x as f64 - cx, y as f64 - cy);
-            let Some((pu, pv)) = apply(hm, uu, vu) else {
-                continue;
-            };
-            let (px, py) = rad.distort(pu, pv);
-            push_sample(
-                level,
-                cur,
-                cur_usable,
-                (x, y),
-                (px + cx, py + cy),
-                (lo, hi_x, hi_y),
-                out,
-            );
-        }
+    let n = level.grid.len();
+    pos_x.resize(n, 0.0);
+    pos_y.resize(n, 0.0);
+    let hf = hm.map(|v| v as f32);
+    // k = 0 is the plain homography (U and U⁻¹ the identity).
+    let (k, ir2) = radial.map_or((0.0, 0.0), |r| (r.k as f32, r.inv_r2 as f32));
+    for (((px, py), &u), &v) in pos_x
+        .iter_mut()
+        .zip(pos_y.iter_mut())
+        .zip(&level.grid_u)
+        .zip(&level.grid_v)
+    {
+        let s = 1.0 + k * (u * u + v * v) * ir2;
+        let (uu, vu) = (u * s, v * s);
+        let z = hf[6] * uu + hf[7] * vu + hf[8];
+        let rz = 1.0 / z;
+        let x = (hf[0] * uu + hf[1] * vu + hf[2]) * rz;
+        let y = (hf[3] * uu + hf[4] * vu + hf[5]) * rz;
+        let r = distort_ratio(k * (x * x + y * y) * ir2);
+        *px = if z > 1e-6 { x * r } else { f32::NAN };
+        *py = y * r;
     }
-    total
+    let (x_lo, y_lo, x_hi, y_hi) = cur_bounds(level, margin);
+    let w = level.w;
+    let (cx, cy) = ((w as f32 - 1.0) * 0.5, (level.h as f32 - 1.0) * 0.5);
+    out.clear();
+    for ((g, &px), &py) in level.grid.iter().zip(pos_x.iter()).zip(pos_y.iter()) {
+        let inside = px >= x_lo && py >= y_lo && px <= x_hi && py <= y_hi;
+        if !(inside && level.usable[g.i as usize]) {
+            continue;
+        }
+        let (qx, qy) = (px + cx, py + cy);
+        if let Some(m) = cur_usable
+            && !m[(qy + 0.5) as i32 as usize * w + (qx + 0.5) as i32 as usize]
+        {
+            continue;
+        }
+        out.push(Sample {
+            i: g.i,
+            x: g.x,
+            y: g.y,
+            v: bicubic_inside(cur, w, qx, qy),
+        });
+    }
+    n
 }
 
-/// Appends the sample of key pixel `(x, y)` at the current image's position `(qx, qy)` when
-/// that lies within `bounds` (`lo`, `hi_x`, `hi_y`), inside the bicubic support and the
-/// caller's mask.
-#[inline]
-fn push_sample(
-    level: &KeyLevel,
-    cur: &[f32],
-    cur_usable: Option<&[bool]>,
-    (x, y): (usize, usize),
-    (qx, qy): (f64, f64),
-    (lo, hi_x, hi_y): (f64, f64, f64),
-    out: &mut Vec<Sample>,
-) {
+/// The box of current-image positions (centred) a sample may take: `margin` px from the
+/// border ([`grid_bounds`]), and within the bicubic support ([`bicubic_inside`]: below
+/// `side − 2`, with a guard far above f32's rounding).
+fn cur_bounds(level: &KeyLevel, margin: usize) -> (f32, f32, f32, f32) {
     let (w, h) = (level.w, level.h);
-    if qx < lo || qy < lo || qx > hi_x || qy > hi_y {
-        return;
-    }
-    let Some(val) = bicubic(cur, w, h, qx, qy) else {
-        return;
-    };
-    if let Some(m) = cur_usable
-        && !m[(qy + 0.5) as i32 as usize * w + (qx + 0.5) as i32 as usize]
-    {
-        return;
-    }
-    out.push(Sample {
-        i: (y * w + x) as u32,
-        x: x as u16,
-        y: y as u16,
-        v: val,
-    });
+    let (_, (lo, hi_x, hi_y)) = grid_bounds(w, h, (1, margin));
+    let guard = 1.0 / 512.0;
+    let (hi_x, hi_y) = (
+        hi_x.min(w as f64 - 2.0 - guard),
+        hi_y.min(h as f64 - 2.0 - guard),
+    );
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    (
+        (lo - cx) as f32,
+        (lo - cy) as f32,
+        (hi_x - cx) as f32,
+        (hi_y - cy) as f32,
+    )
 }
 
 /// The homography of a rigid camera mount tilted by `a` about the image's x axis and `b` about
@@ -737,6 +735,28 @@ mod tests {
             fit.is_none_or(|(_, px_per_rad)| px_per_rad < 1e-3),
             "{fit:?}"
         );
+    }
+
+    #[test]
+    fn the_f32_distortion_ratio_is_the_root_within_a_ten_thousandth_of_a_pixel() {
+        let root = |a: f64| {
+            let mut s = 1.0f64;
+            for _ in 0..100 {
+                s -= (s + a * s * s * s - 1.0) / (1.0 + 3.0 * a * s * s);
+            }
+            s
+        };
+        let n = 20_000;
+        let worst = (0..=n)
+            .map(|j| {
+                let a =
+                    RATIO_FOLD_NEAR + (RATIO_HI - RATIO_FOLD_NEAR) * f64::from(j) / f64::from(n);
+                (f64::from(distort_ratio(a as f32)) - root(a)).abs() * 225.0
+            })
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-4, "{worst} px");
+        // Beyond the fold, the ratio is that of the range's end, as the table's.
+        assert!((distort_ratio(-0.2) - distort_ratio(RATIO_FOLD_NEAR as f32)).abs() < 1e-7);
     }
 
     #[test]

@@ -70,6 +70,21 @@ pub(crate) struct KeyLevel {
     pub(crate) selective: bool,
     /// The grid pixels kept by [`KeyLevel::keep_strongest`] (allocated once).
     strong: Vec<bool>,
+    /// The same grid pixels in row order, for the projective fine level (`crate::homography`),
+    /// which walks them without reading `strong`; their centred coordinates `x − cx` and
+    /// `y − cy` in `grid_u` and `grid_v` (columns of their own: the positions' loop
+    /// vectorises).
+    pub(crate) grid: Vec<GridPixel>,
+    pub(crate) grid_u: Vec<f32>,
+    pub(crate) grid_v: Vec<f32>,
+}
+
+/// A key pixel of [`KeyLevel::grid`]: its index `y·w + x`, column and row.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct GridPixel {
+    pub(crate) i: u32,
+    pub(crate) x: u16,
+    pub(crate) y: u16,
 }
 
 impl KeyLevel {
@@ -83,6 +98,9 @@ impl KeyLevel {
             usable: vec![true; w * h],
             selective: false,
             strong: vec![true; w * h],
+            grid: Vec::with_capacity(w * h),
+            grid_u: Vec::with_capacity(w * h),
+            grid_v: Vec::with_capacity(w * h),
         }
     }
 
@@ -120,9 +138,35 @@ impl KeyLevel {
     /// [`STRONG_BLOCK`]² grid pixels, so that the kept pixels stay spread over the view as the
     /// grid is (a threshold over the whole grid can leave them clustered where the texture is
     /// strongest, which conditions scale and rotation worse); never fewer than
-    /// [`MIN_STRONG_SAMPLES`] in all. Sets [`KeyLevel::selective`]. Call after
-    /// [`KeyLevel::compute_gradients`]; allocates nothing.
+    /// [`MIN_STRONG_SAMPLES`] in all. Sets [`KeyLevel::selective`] and lists the kept pixels
+    /// in [`KeyLevel::grid`]. Call after [`KeyLevel::compute_gradients`]; allocates nothing.
     pub(crate) fn keep_strongest(&mut self, fraction: f64, stride: usize, margin: usize) {
+        self.mark_strongest(fraction, stride, margin);
+        let (w, h) = (self.w, self.h);
+        let st = stride.max(1);
+        let m = margin.clamp(1, w.min(h) / 4);
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        self.grid.clear();
+        self.grid_u.clear();
+        self.grid_v.clear();
+        for y in (m..h - m).step_by(st) {
+            for x in (m..w - m).step_by(st) {
+                let i = y * w + x;
+                if !self.weak(i, self.selective) {
+                    self.grid.push(GridPixel {
+                        i: i as u32,
+                        x: x as u16,
+                        y: y as u16,
+                    });
+                    self.grid_u.push((x as f64 - cx) as f32);
+                    self.grid_v.push((y as f64 - cy) as f32);
+                }
+            }
+        }
+    }
+
+    /// [`KeyLevel::keep_strongest`]'s selection into `strong` and `selective`.
+    fn mark_strongest(&mut self, fraction: f64, stride: usize, margin: usize) {
         self.selective = false;
         if fraction >= 1.0 {
             return;
@@ -221,6 +265,10 @@ pub(crate) struct Sample {
 pub(crate) struct Scratch {
     /// The valid samples.
     pub(crate) samples: Vec<Sample>,
+    /// The current image's centred positions of the projective fine level's grid pixels (NaN
+    /// where the homography sends a pixel behind the camera).
+    pub(crate) pos_x: Vec<f32>,
+    pub(crate) pos_y: Vec<f32>,
     pub(crate) abs: Vec<f32>,
     pub(crate) occlusion: Occlusion,
 }
@@ -230,6 +278,8 @@ impl Scratch {
     pub(crate) fn new(w: usize, h: usize) -> Self {
         Self {
             samples: Vec::with_capacity(w * h),
+            pos_x: Vec::with_capacity(w * h),
+            pos_y: Vec::with_capacity(w * h),
             abs: Vec::with_capacity(w * h),
             occlusion: Occlusion::new(w, h),
         }

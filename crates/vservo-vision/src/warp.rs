@@ -119,9 +119,6 @@ pub(crate) fn cubic_weights(t: f32) -> [f32; 4] {
 }
 
 /// Bicubic (Keys) sample at `(x, y)`, or `None` where the 4x4 support leaves the image.
-///
-/// The four rows are first combined with the vertical weights, column by column (four
-/// independent sums the compiler packs into one vector), then with the horizontal ones.
 #[inline(always)]
 pub(crate) fn bicubic(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
     if !(x >= 1.0 && y >= 1.0 && x < (w - 2) as f64 && y < (h - 2) as f64) {
@@ -130,8 +127,29 @@ pub(crate) fn bicubic(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option
     // Through i32: x86-64 converts between f64 and i32 in one instruction, and between f64
     // and usize in several (they were ~14 % of the projective refinement; issue 16).
     let (ix, iy) = (x as i32, y as i32);
-    let wx = cubic_weights((x - f64::from(ix)) as f32);
-    let wy = cubic_weights((y - f64::from(iy)) as f32);
+    Some(bicubic_taps(
+        img,
+        w,
+        (ix, iy),
+        ((x - f64::from(ix)) as f32, (y - f64::from(iy)) as f32),
+    ))
+}
+
+/// [`bicubic`] in f32 for a point the caller has checked to lie in `[1, w − 2) x [1, h − 2)`
+/// (the 4x4 support inside the image).
+#[inline(always)]
+pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
+    let (ix, iy) = (x as i32, y as i32);
+    bicubic_taps(img, w, (ix, iy), (x - ix as f32, y - iy as f32))
+}
+
+/// The 4x4 Keys convolution around pixel `(ix, iy)` at fractions `(tx, ty)`. The four rows
+/// are first combined with the vertical weights, column by column (four independent sums the
+/// compiler packs into one vector), then with the horizontal ones.
+#[inline(always)]
+fn bicubic_taps(img: &[f32], w: usize, (ix, iy): (i32, i32), (tx, ty): (f32, f32)) -> f32 {
+    let wx = cubic_weights(tx);
+    let wy = cubic_weights(ty);
     let base = (iy as usize - 1) * w + ix as usize - 1;
     let support = &img[base..base + 3 * w + 4];
     let mut col = [0.0f32; 4];
@@ -141,7 +159,7 @@ pub(crate) fn bicubic(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option
             *c += wyj * v;
         }
     }
-    Some(wx[0] * col[0] + wx[1] * col[1] + wx[2] * col[2] + wx[3] * col[3])
+    wx[0] * col[0] + wx[1] * col[1] + wx[2] * col[2] + wx[3] * col[3]
 }
 
 #[cfg(test)]
