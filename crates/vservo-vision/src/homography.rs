@@ -13,8 +13,8 @@ use std::sync::LazyLock;
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
-    KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, grid_bounds, robust_sigma, solve,
-    weight,
+    GridGeometry, KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, grid_bounds,
+    robust_sigma, solve, weight,
 };
 use crate::warp::bicubic_inside;
 
@@ -230,7 +230,7 @@ pub(crate) fn refine_homography(
             &hm,
             radial,
             p.margin.1,
-            (&mut scratch.pos_x, &mut scratch.pos_y),
+            &mut scratch.grid,
             &mut scratch.samples,
         );
         scratch.occlusion.retain(&mut scratch.samples);
@@ -263,35 +263,24 @@ pub(crate) fn refine_homography(
         };
         let (d, dk, moments) = match radial {
             None => {
+                let gm = &scratch.grid;
                 let (d, m) = normal_step::<8>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
-                    jh(sd, f32::from(s.x) - cx as f32, f32::from(s.y) - cy as f32)
+                    let t = s.g as usize;
+                    jh(sd, gm.uu[t], gm.vu[t])
                 });
                 let Some(d) = d else {
                     break;
                 };
                 (d, 0.0, m)
             }
-            Some(rad) => {
-                // A⁻¹, the inverse of H's affine part (its projective row is ~1e-4/px).
-                let det = hm[0] * hm[4] - hm[1] * hm[3];
-                let ai = [hm[4] / det, -hm[1] / det, -hm[3] / det, hm[0] / det].map(|v| v as f32);
-                let hf = hm.map(|v| v as f32);
-                let (k, ir2) = (rad.k as f32, rad.inv_r2 as f32);
+            Some(_) => {
+                let gm = &scratch.grid;
                 let (d9, m) = normal_step::<9>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
-                    let (u, v) = (f32::from(s.x) - cx as f32, f32::from(s.y) - cy as f32);
-                    let q2 = (u * u + v * v) * ir2;
-                    let (uu, vu) = (u * (1.0 + k * q2), v * (1.0 + k * q2));
-                    let rz = 1.0 / (hf[6] * uu + hf[7] * vu + 1.0);
-                    let px = (hf[0] * uu + hf[1] * vu + hf[2]) * rz;
-                    let py = (hf[3] * uu + hf[4] * vu + hf[5]) * rz;
-                    let p2 = (px * px + py * py) * ir2;
-                    let (ex, ey) = (px * p2, py * p2);
-                    let dqx = u * q2 - (ai[0] * ex + ai[1] * ey);
-                    let dqy = v * q2 - (ai[2] * ex + ai[3] * ey);
-                    let j8 = jh(sd, uu, vu);
+                    let t = s.g as usize;
+                    let j8 = jh(sd, gm.uu[t], gm.vu[t]);
                     let mut j = [0.0f32; 9];
                     j[..8].copy_from_slice(&j8);
-                    j[8] = -(sd[2] * dqx + sd[3] * dqy);
+                    j[8] = -(sd[2] * gm.dqx[t] + sd[3] * gm.dqy[t]);
                     j
                 });
                 let Some(d9) = d9 else {
@@ -446,36 +435,56 @@ fn sample_grid(
     hm: &Homography,
     radial: Option<Radial>,
     margin: usize,
-    (pos_x, pos_y): (&mut Vec<f32>, &mut Vec<f32>),
+    geometry: &mut GridGeometry,
     out: &mut Vec<Sample>,
 ) -> usize {
     let n = level.grid.len();
-    pos_x.resize(n, 0.0);
-    pos_y.resize(n, 0.0);
+    let gm = &mut *geometry;
+    for col in [
+        &mut gm.x,
+        &mut gm.y,
+        &mut gm.uu,
+        &mut gm.vu,
+        &mut gm.dqx,
+        &mut gm.dqy,
+    ] {
+        col.resize(n, 0.0);
+    }
     let hf = hm.map(|v| v as f32);
+    // A⁻¹, the inverse of H's affine part (its projective row is ~1e-4/px), for the radial
+    // column of the Jacobian.
+    let det = hm[0] * hm[4] - hm[1] * hm[3];
+    let ai = [hm[4] / det, -hm[1] / det, -hm[3] / det, hm[0] / det].map(|v| v as f32);
     // k = 0 is the plain homography (U and U⁻¹ the identity).
     let (k, ir2) = radial.map_or((0.0, 0.0), |r| (r.k as f32, r.inv_r2 as f32));
-    for (((px, py), &u), &v) in pos_x
-        .iter_mut()
-        .zip(pos_y.iter_mut())
-        .zip(&level.grid_u)
-        .zip(&level.grid_v)
-    {
-        let s = 1.0 + k * (u * u + v * v) * ir2;
-        let (uu, vu) = (u * s, v * s);
+    let (gu, gv) = (&level.grid_u[..n], &level.grid_v[..n]);
+    let (px, py) = (&mut gm.x[..n], &mut gm.y[..n]);
+    let (ju, jv) = (&mut gm.uu[..n], &mut gm.vu[..n]);
+    let (dx, dy) = (&mut gm.dqx[..n], &mut gm.dqy[..n]);
+    for t in 0..n {
+        let (u, v) = (gu[t], gv[t]);
+        let q2 = (u * u + v * v) * ir2;
+        let (uu, vu) = (u * (1.0 + k * q2), v * (1.0 + k * q2));
         let z = hf[6] * uu + hf[7] * vu + hf[8];
         let rz = 1.0 / z;
         let x = (hf[0] * uu + hf[1] * vu + hf[2]) * rz;
         let y = (hf[3] * uu + hf[4] * vu + hf[5]) * rz;
-        let r = distort_ratio(k * (x * x + y * y) * ir2);
-        *px = if z > 1e-6 { x * r } else { f32::NAN };
-        *py = y * r;
+        let p2 = (x * x + y * y) * ir2;
+        let r = distort_ratio(k * p2);
+        px[t] = if z > 1e-6 { x * r } else { f32::NAN };
+        py[t] = y * r;
+        ju[t] = uu;
+        jv[t] = vu;
+        // ∂(key point)/∂k to first order: (q|q|² − A⁻¹·p|p|²)/R², p = H·U(q).
+        let (ex, ey) = (x * p2, y * p2);
+        dx[t] = u * q2 - (ai[0] * ex + ai[1] * ey);
+        dy[t] = v * q2 - (ai[2] * ex + ai[3] * ey);
     }
     let (x_lo, y_lo, x_hi, y_hi) = cur_bounds(level, margin);
     let w = level.w;
     let (cx, cy) = ((w as f32 - 1.0) * 0.5, (level.h as f32 - 1.0) * 0.5);
     out.clear();
-    for ((g, &px), &py) in level.grid.iter().zip(pos_x.iter()).zip(pos_y.iter()) {
+    for (t, ((g, &px), &py)) in level.grid.iter().zip(&gm.x).zip(&gm.y).enumerate() {
         let inside = px >= x_lo && py >= y_lo && px <= x_hi && py <= y_hi;
         if !(inside && level.usable[g.i as usize]) {
             continue;
@@ -487,6 +496,7 @@ fn sample_grid(
             continue;
         }
         out.push(Sample {
+            g: t as u32,
             i: g.i,
             x: g.x,
             y: g.y,

@@ -148,6 +148,7 @@ mod tests {
             for x in (0..N).step_by(3) {
                 let i = y * N + x;
                 out.push(Sample {
+                    g: 0,
                     i: i as u32,
                     x: x as u16,
                     y: y as u16,

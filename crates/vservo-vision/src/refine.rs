@@ -257,6 +257,8 @@ pub(crate) struct Sample {
     /// projective refinement; issue 16).
     pub(crate) x: u16,
     pub(crate) y: u16,
+    /// Its index in [`KeyLevel::grid`] at the projective fine level (0 elsewhere).
+    pub(crate) g: u32,
     /// The current image at the warped position.
     pub(crate) v: f32,
 }
@@ -265,10 +267,8 @@ pub(crate) struct Sample {
 pub(crate) struct Scratch {
     /// The valid samples.
     pub(crate) samples: Vec<Sample>,
-    /// The current image's centred positions of the projective fine level's grid pixels (NaN
-    /// where the homography sends a pixel behind the camera).
-    pub(crate) pos_x: Vec<f32>,
-    pub(crate) pos_y: Vec<f32>,
+    /// Per grid pixel of the projective fine level ([`KeyLevel::grid`]), its step's geometry.
+    pub(crate) grid: GridGeometry,
     pub(crate) abs: Vec<f32>,
     pub(crate) occlusion: Occlusion,
 }
@@ -278,10 +278,38 @@ impl Scratch {
     pub(crate) fn new(w: usize, h: usize) -> Self {
         Self {
             samples: Vec::with_capacity(w * h),
-            pos_x: Vec::with_capacity(w * h),
-            pos_y: Vec::with_capacity(w * h),
+            grid: GridGeometry::new(w * h),
             abs: Vec::with_capacity(w * h),
             occlusion: Occlusion::new(w, h),
+        }
+    }
+}
+
+/// One step's geometry of the projective fine level's grid pixels (columns of their own: the
+/// loop that fills them vectorises), sized once.
+pub(crate) struct GridGeometry {
+    /// The current image's centred position of each pixel (x NaN where the homography sends
+    /// it behind the camera).
+    pub(crate) x: Vec<f32>,
+    pub(crate) y: Vec<f32>,
+    /// Its ideal key point `U(q)` (the point of the homography's Jacobian).
+    pub(crate) uu: Vec<f32>,
+    pub(crate) vu: Vec<f32>,
+    /// The key displacement of a change of the radial coefficient (`crate::homography`).
+    pub(crate) dqx: Vec<f32>,
+    pub(crate) dqy: Vec<f32>,
+}
+
+impl GridGeometry {
+    fn new(capacity: usize) -> Self {
+        let col = || Vec::with_capacity(capacity);
+        Self {
+            x: col(),
+            y: col(),
+            uu: col(),
+            vu: col(),
+            dqx: col(),
+            dqy: col(),
         }
     }
 }
@@ -334,7 +362,7 @@ pub(crate) fn quality(
     );
     let (w, h) = (level.w, level.h);
     let mut acc = [[0.0f64; 6]; B * B];
-    for &Sample { i, x, y, v } in &scratch.samples {
+    for &Sample { i, x, y, v, .. } in &scratch.samples {
         let i = i as usize;
         let blk = (usize::from(y) * B / h) * B + usize::from(x) * B / w;
         let f = f64::from(level.key[i]);
@@ -438,6 +466,7 @@ fn sample(
                 }
             }
             out.push(Sample {
+                g: 0,
                 i: i as u32,
                 x: x as u16,
                 y: y as u16,
