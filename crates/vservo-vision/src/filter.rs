@@ -57,10 +57,29 @@ pub(crate) struct HighPass {
     acc: Vec<f32>,
     prof_x: Vec<f32>,
     prof_y: Vec<f32>,
+    /// The half-resolution filter of a wide high-pass ([`HALF_RES_MIN_SIGMA`]), and the
+    /// image (and the usable weight) averaged over 2x2 pixels for it; `None` for a view too
+    /// small to halve.
+    coarse: Option<Box<HighPass>>,
+    half_img: Vec<f32>,
 }
+
+/// The high-pass's local mean from this σ (px) on is blurred at half resolution and
+/// interpolated back: a Gaussian this wide has nothing left at the frequencies that halving
+/// folds over (at σ = 8 px, e^−79 at a quarter cycle per pixel), and its running sums cost a
+/// quarter. Measured at 256² (issue 16): the band-pass of σ = 8 and 1 px 400 → 300 µs.
+const HALF_RES_MIN_SIGMA: f64 = 4.0;
+
+/// Variance (px²) that the 2x2 average and the bilinear interpolation back add to the
+/// half-resolution blur: a box of two pixels (1/4) and a tent of half-width two (2/3).
+const HALF_RES_VARIANCE: f64 = 0.25 + 2.0 / 3.0;
 
 impl HighPass {
     pub(crate) fn new(w: usize, h: usize) -> Self {
+        // Even sides only: each pixel then has its 2x2 average (an odd side's last pixels
+        // would be extrapolated).
+        let (w2, h2) = (w / 2, h / 2);
+        let halves = w2 >= 16 && h2 >= 16 && w.is_multiple_of(2) && h.is_multiple_of(2);
         Self {
             w,
             h,
@@ -69,6 +88,23 @@ impl HighPass {
             acc: vec![0.0; w.max(h)],
             prof_x: vec![0.0; w],
             prof_y: vec![0.0; h],
+            coarse: halves.then(|| Box::new(HighPass::new_single(w2, h2))),
+            half_img: vec![0.0; if halves { w2 * h2 } else { 0 }],
+        }
+    }
+
+    /// A filter without a half-resolution level of its own.
+    fn new_single(w: usize, h: usize) -> Self {
+        Self {
+            w,
+            h,
+            tmp: vec![0.0; w * h],
+            den: vec![0.0; w * h],
+            acc: vec![0.0; w.max(h)],
+            prof_x: vec![0.0; w],
+            prof_y: vec![0.0; h],
+            coarse: None,
+            half_img: Vec::new(),
         }
     }
 
@@ -150,6 +186,25 @@ impl HighPass {
             }
             return;
         }
+        if sigma >= HALF_RES_MIN_SIGMA
+            && let Some(coarse) = self.coarse.as_deref_mut()
+        {
+            let sigma_half = ((sigma * sigma - HALF_RES_VARIANCE) / 4.0).sqrt();
+            let planes = (&mut self.half_img[..], &mut self.acc[..]);
+            let size = (self.w, self.h);
+            local_mean_at_half(coarse, planes, src, usable, (dst, size), sigma_half);
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = s - *d;
+            }
+            if let Some(m) = usable {
+                for (d, &u) in dst.iter_mut().zip(m) {
+                    if !u {
+                        *d = 0.0;
+                    }
+                }
+            }
+            return;
+        }
         let (w, h) = (self.w, self.h);
         let (r, alpha) = extended_box_for(sigma);
         match usable {
@@ -175,6 +230,95 @@ impl HighPass {
                     *d = if u && c > 1e-3 { s - *d / c } else { 0.0 };
                 }
             }
+        }
+    }
+}
+
+/// `mean` (full resolution) = the local mean of `src` under `usable`, computed on the 2x2
+/// averages of `src` (and of the usable weight) with the half-resolution filter `coarse` at
+/// `sigma_half` (half-resolution px), normalised as [`HighPass::apply`] says, and interpolated
+/// back bilinearly (0 where no usable pixel is near). `half` holds `coarse`'s image, `row` is
+/// scratch of a row of `mean`; `src` and `mean` are `w x h` with `w/2 x h/2` the size of
+/// `coarse`.
+fn local_mean_at_half(
+    coarse: &mut HighPass,
+    (half, row): (&mut [f32], &mut [f32]),
+    src: &[f32],
+    usable: Option<&[bool]>,
+    (mean, (w, h)): (&mut [f32], (usize, usize)),
+    sigma_half: f64,
+) {
+    let (w2, h2) = (coarse.w, coarse.h);
+    let (r, alpha) = extended_box_for(sigma_half);
+    match usable {
+        None => {
+            crate::refine::half(src, w, h, half);
+            blur3(half, &mut coarse.tmp, &mut coarse.acc, w2, h2, r, alpha);
+            coarse.profiles(r, alpha);
+            for (y, row) in half.chunks_exact_mut(w2).enumerate() {
+                let py = coarse.prof_y[y];
+                for (d, &px) in row.iter_mut().zip(&coarse.prof_x) {
+                    *d /= px * py;
+                }
+            }
+        }
+        Some(m) => {
+            for y in 0..h2 {
+                for x in 0..w2 {
+                    let i = 2 * y * w + 2 * x;
+                    let (mut s, mut n) = (0.0f32, 0.0f32);
+                    for j in [i, i + 1, i + w, i + w + 1] {
+                        if m[j] {
+                            s += src[j];
+                            n += 1.0;
+                        }
+                    }
+                    half[y * w2 + x] = 0.25 * s;
+                    coarse.den[y * w2 + x] = 0.25 * n;
+                }
+            }
+            blur3(half, &mut coarse.tmp, &mut coarse.acc, w2, h2, r, alpha);
+            blur3(
+                &mut coarse.den,
+                &mut coarse.tmp,
+                &mut coarse.acc,
+                w2,
+                h2,
+                r,
+                alpha,
+            );
+            for (d, &c) in half.iter_mut().zip(&coarse.den) {
+                *d = if c > 1e-3 { *d / c } else { 0.0 };
+            }
+        }
+    }
+    debug_assert!(w == 2 * w2 && h == 2 * h2);
+    upsample_bilinear(half, (w2, h2), mean, &mut row[..w2]);
+}
+
+/// Bilinear interpolation of the `w2 x h2` image `half` of 2x2 averages onto the `2·w2 x
+/// 2·h2` pixels it averaged (`out`): pixel `2i` sits a quarter of a half pixel before half
+/// pixel `i`, `2i + 1` a quarter after (weights 1/4 and 3/4), the border clamped. `row` is
+/// scratch of `w2`.
+fn upsample_bilinear(half: &[f32], (w2, h2): (usize, usize), out: &mut [f32], row: &mut [f32]) {
+    let w = 2 * w2;
+    for y in 0..2 * h2 {
+        let j = y / 2;
+        let k = if y % 2 == 0 {
+            j.saturating_sub(1)
+        } else {
+            (j + 1).min(h2 - 1)
+        };
+        let (near, far) = (&half[j * w2..(j + 1) * w2], &half[k * w2..(k + 1) * w2]);
+        for (o, (&a, &b)) in row.iter_mut().zip(near.iter().zip(far)) {
+            *o = 0.75 * a + 0.25 * b;
+        }
+        let orow = &mut out[y * w..(y + 1) * w];
+        let pairs = orow.as_chunks_mut::<2>().0;
+        pairs[0] = [row[0], 0.75 * row[0] + 0.25 * row[1.min(w2 - 1)]];
+        for (i, p) in pairs.iter_mut().enumerate().skip(1) {
+            let (l, c, r) = (row[i - 1], row[i], row[(i + 1).min(w2 - 1)]);
+            *p = [0.25 * l + 0.75 * c, 0.75 * c + 0.25 * r];
         }
     }
 }
@@ -213,14 +357,95 @@ fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
 }
 
 /// Three extended-box passes (zeros beyond the border) along both axes of the `w x h` image
-/// `img`, in place; `tmp` (`w·h`) and `acc` (`max(w, h)`) are scratch.
+/// `img`, in place; `tmp` (`w·h`) and `acc` (`max(w, h)`) are scratch. A box of radius 0
+/// (three taps: the refinement's low-pass up to σ = √2 px) is applied directly along both
+/// axes ([`three_tap_passes`]), wider ones as running sums ([`box3`]).
+fn blur3(
+    img: &mut [f32],
+    tmp: &mut [f32],
+    acc: &mut [f32],
+    w: usize,
+    h: usize,
+    r: usize,
+    alpha: f32,
+) {
+    if r == 0 {
+        three_tap_passes(img, tmp, w, h, alpha);
+    } else {
+        box3(img, tmp, acc, w, h, r, alpha);
+    }
+}
+
+/// [`box3`] for radius 0, the box `[α, 1, α] / (1 + 2α)`: three passes down the columns and
+/// three along the rows, each a direct three-tap sum (no serial chain along a row, so no
+/// transposes; the same sums up to rounding). Measured at 256² (issue 16): the band-pass of
+/// σ = 8 and 1 px 300 → 210 µs.
+fn three_tap_passes(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, alpha: f32) {
+    let norm = 1.0 / (1.0 + 2.0 * alpha);
+    let (a, c) = (alpha * norm, norm);
+    for pass in 0..3 {
+        let (src, dst): (&[f32], &mut [f32]) = if pass % 2 == 0 {
+            (&*img, &mut *tmp)
+        } else {
+            (&*tmp, &mut *img)
+        };
+        for y in 0..h {
+            let row = &src[y * w..(y + 1) * w];
+            let out = &mut dst[y * w..(y + 1) * w];
+            for (o, &v) in out.iter_mut().zip(row) {
+                *o = c * v;
+            }
+            for k in [y.wrapping_sub(1), y + 1] {
+                if k < h {
+                    for (o, &v) in out.iter_mut().zip(&src[k * w..(k + 1) * w]) {
+                        *o += a * v;
+                    }
+                }
+            }
+        }
+    }
+    // Three passes left the result in `tmp`; along the rows back into `img` and `tmp`.
+    for pass in 0..3 {
+        let (src, dst): (&[f32], &mut [f32]) = if pass % 2 == 0 {
+            (&*tmp, &mut *img)
+        } else {
+            (&*img, &mut *tmp)
+        };
+        for (row, out) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
+            three_tap_line(row, out, a, c);
+        }
+    }
+    // The sixth pass wrote `img`.
+}
+
+/// `out[x] = c·row[x] + a·(row[x − 1] + row[x + 1])`, zeros beyond the ends.
+#[inline]
+fn three_tap_line(row: &[f32], out: &mut [f32], a: f32, c: f32) {
+    let n = row.len();
+    if n == 1 {
+        out[0] = c * row[0];
+        return;
+    }
+    out[0] = c * row[0] + a * row[1];
+    out[n - 1] = c * row[n - 1] + a * row[n - 2];
+    for (((o, &l), &m), &r) in out[1..n - 1]
+        .iter_mut()
+        .zip(&row[..n - 2])
+        .zip(&row[1..n - 1])
+        .zip(&row[2..])
+    {
+        *o = c * m + a * (l + r);
+    }
+}
+
+/// [`blur3`] as running sums.
 ///
 /// Every pass runs down the columns as running sums of whole rows (contiguous, so the compiler
 /// vectorises them): three down the columns, a transpose, three down the former rows, a
 /// transpose back. The passes are linear with zero edges, so their order does not matter; a
 /// running sum along a row is one serial chain of additions (issue 16: the row passes were
 /// ~7 % of a registration).
-fn blur3(
+fn box3(
     img: &mut [f32],
     tmp: &mut [f32],
     acc: &mut [f32],
@@ -357,7 +582,19 @@ mod tests {
 
     #[test]
     fn three_zero_edge_passes_match_the_direct_sums() {
-        let (w, h, r, alpha) = (11, 7, 2, 0.3f32);
+        // The running sums (r ≥ 1) and the three-tap sums (r = 0), on views of a few sizes.
+        for (w, h, r, alpha) in [
+            (11, 7, 2, 0.3f32),
+            (11, 7, 0, 0.25),
+            (40, 9, 1, 0.1),
+            (40, 23, 0, 0.4),
+            (2, 3, 0, 0.5),
+        ] {
+            three_zero_edge_passes_match_the_direct_sums_for(w, h, r, alpha);
+        }
+    }
+
+    fn three_zero_edge_passes_match_the_direct_sums_for(w: usize, h: usize, r: usize, alpha: f32) {
         let img: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 11) as f32).collect();
         let mut fast = img.clone();
         let (mut tmp, mut acc) = (vec![0.0; w * h], vec![0.0; w.max(h)]);
@@ -388,7 +625,7 @@ mod tests {
         for (i, (got, want)) in fast.iter().zip(&want).enumerate() {
             assert!(
                 (got - want).abs() < 1e-4,
-                "({}, {}): {got} vs {want}",
+                "{w}x{h}, r {r}: ({}, {}): {got} vs {want}",
                 i % w,
                 i / w
             );
@@ -433,6 +670,41 @@ mod tests {
             for x in 8..24 {
                 let d = masked[y * w + x] - texture(x, y);
                 assert!(d.abs() < 2.0, "({x}, {y}): {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_half_resolution_local_mean_is_the_full_resolution_one() {
+        // A rough texture on a ramp, 96 x 80 (even) and 97 x 81 (odd sides), with and without a
+        // mask: the band-pass through the half-resolution mean against the one of the same
+        // width at full resolution.
+        for (w, h) in [(96usize, 80usize), (97, 81)] {
+            let src: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f32, (i / w) as f32);
+                    100.0 + 0.8 * x - 0.5 * y
+                        + ((i * 7919) % 61) as f32
+                        + 30.0 * (x / 7.0).sin() * (y / 5.0).cos()
+                })
+                .collect();
+            let usable: Vec<bool> = (0..w * h).map(|i| !(i % w > 60 && i / w < 20)).collect();
+            for mask in [None, Some(&usable[..])] {
+                let (mut fast, mut slow) = (vec![0.0; w * h], vec![0.0; w * h]);
+                HighPass::new(w, h).apply(&src, mask, &mut fast, 8.0, 1.0);
+                HighPass::new_single(w, h).apply(&src, mask, &mut slow, 8.0, 1.0);
+                let worst = fast
+                    .iter()
+                    .zip(&slow)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                let texture = slow.iter().map(|v| v * v).sum::<f32>() / (w * h) as f32;
+                assert!(
+                    worst < 0.05 * texture.sqrt(),
+                    "{w}x{h}, mask {}: {worst} against an RMS of {}",
+                    mask.is_some(),
+                    texture.sqrt()
+                );
             }
         }
     }
