@@ -17,7 +17,7 @@
 use rustfft::num_complex::Complex64;
 
 use crate::occlusion::Occlusion;
-use crate::warp::bicubic;
+use crate::warp::bicubic_inside;
 
 /// The similarity warp key → current: `p = b·q + c` in centred complex coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -269,6 +269,9 @@ pub(crate) struct Scratch {
     pub(crate) samples: Vec<Sample>,
     /// Per grid pixel of the projective fine level ([`KeyLevel::grid`]), its step's geometry.
     pub(crate) grid: GridGeometry,
+    /// The current image's positions of one grid row of the similarity levels ([`sample`]).
+    row_x: Vec<f32>,
+    row_y: Vec<f32>,
     pub(crate) abs: Vec<f32>,
     pub(crate) occlusion: Occlusion,
 }
@@ -279,6 +282,8 @@ impl Scratch {
         Self {
             samples: Vec::with_capacity(w * h),
             grid: GridGeometry::new(w * h),
+            row_x: vec![0.0; w],
+            row_y: vec![0.0; w],
             abs: Vec::with_capacity(w * h),
             occlusion: Occlusion::new(w, h),
         }
@@ -358,6 +363,7 @@ pub(crate) fn quality(
         stride,
         (0, 0),
         false,
+        (&mut scratch.row_x, &mut scratch.row_y),
         &mut scratch.samples,
     );
     let (w, h) = (level.w, level.h);
@@ -430,34 +436,46 @@ fn sample(
     stride: usize,
     margin: (usize, usize),
     selective: bool,
+    rows: (&mut [f32], &mut [f32]),
     out: &mut Vec<Sample>,
 ) -> usize {
     let (w, h) = (level.w, level.h);
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-    let (bx, by) = (warp.b.re, warp.b.im);
-    let (sx, sy) = (bx * stride as f64, by * stride as f64);
+    let (sx, sy) = (
+        (warp.b.re * stride as f64) as f32,
+        (warp.b.im * stride as f64) as f32,
+    );
     out.clear();
     let mut total = 0;
     let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
+    // Within the bicubic support too, `[1, side − 2)`, with a guard far above f32's rounding.
+    let guard = 1.0 / 512.0;
+    let (x_lo, y_lo) = (lo.max(1.0) as f32, lo.max(1.0) as f32);
+    let x_hi = hi_x.min(w as f64 - 2.0 - guard) as f32;
+    let y_hi = hi_y.min(h as f64 - 2.0 - guard) as f32;
+    let xs = (m..w - m).step_by(stride);
+    let nx = xs.len();
+    let (row_x, row_y) = (&mut rows.0[..nx], &mut rows.1[..nx]);
     for y in (m..h - m).step_by(stride) {
         let q0 = Complex64::new(m as f64 - cx, y as f64 - cy);
         let p0 = warp.b * q0 + warp.c;
-        let (mut px, mut py) = (p0.re + cx, p0.im + cy);
-        for x in (m..w - m).step_by(stride) {
+        let (px0, py0) = ((p0.re + cx) as f32, (p0.im + cy) as f32);
+        // The row's positions first (in f32: within ~2e-5 px over 256 px; the loop
+        // vectorises), then the gather.
+        for (j, (rx, ry)) in row_x.iter_mut().zip(row_y.iter_mut()).enumerate() {
+            let jf = j as f32;
+            (*rx, *ry) = (px0 + jf * sx, py0 + jf * sy);
+        }
+        for ((x, &qx), &qy) in xs.clone().zip(row_x.iter()).zip(row_y.iter()) {
             let i = y * w + x;
-            let (qx, qy) = (px, py);
-            px += sx;
-            py += sy;
             if level.weak(i, selective) {
                 continue;
             }
             total += 1;
-            if !level.usable[i] || qx < lo || qy < lo || qx > hi_x || qy > hi_y {
+            let inside = qx >= x_lo && qy >= y_lo && qx <= x_hi && qy <= y_hi;
+            if !(inside && level.usable[i]) {
                 continue;
             }
-            let Some(val) = bicubic(cur, w, h, qx, qy) else {
-                continue;
-            };
             if let Some(m) = cur_usable {
                 // Inside the bicubic support, so the rounded position is a pixel.
                 let j = (qy + 0.5) as i32 as usize * w + (qx + 0.5) as i32 as usize;
@@ -470,7 +488,7 @@ fn sample(
                 i: i as u32,
                 x: x as u16,
                 y: y as u16,
-                v: val,
+                v: bicubic_inside(cur, w, qx, qy),
             });
         }
     }
@@ -559,6 +577,7 @@ pub(crate) fn refine(
             stride,
             p.margin,
             level.selective,
+            (&mut scratch.row_x, &mut scratch.row_y),
             &mut scratch.samples,
         );
         let n = scratch.samples.len();
