@@ -115,8 +115,9 @@ pub struct Config {
     /// up to 0.56 px and 0.75 % in scale (the POC alone 0.15 px), 0.05 px and 0.02 % with
     /// σ = 8; realism bank 130 → 131 of 132; clean bank |e_xy| median / p95 0.0062 / 0.015 →
     /// 0.0069 / 0.027 px (its long-wave texture loses some signal), within the first
-    /// registration issue's 0.03 / 0.10 px. Cost: one high-pass of the current image per scale
-    /// tried (`vservo bench`: about +20 % per registration).
+    /// registration issue's 0.03 / 0.10 px. Cost: one band-pass of the current image per scale
+    /// tried, ~125 µs of the bench pair's 1960 µs (its wide blur runs at half resolution; issue
+    /// 16).
     pub refine_highpass_sigma_px: f64,
     /// Width σ (px, in the key; the current image's times the warp's scale, as the high-pass's)
     /// of a Gaussian low-pass applied to both images of the full-resolution refinement after
