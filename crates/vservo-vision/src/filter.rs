@@ -132,28 +132,41 @@ impl HighPass {
 
     /// `dst = G(dst)` normalised as [`HighPass::apply`] says, masked pixels 0.
     fn blur_normalised(&mut self, usable: Option<&[bool]>, dst: &mut [f32], sigma: f64) {
-        let (w, h) = (self.w, self.h);
         let (r, alpha) = extended_box_for(sigma);
         match usable {
-            None => {
-                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                self.profiles(r, alpha);
-                for (y, row) in dst.chunks_exact_mut(w).enumerate() {
-                    let py = self.prof_y[y];
-                    for (d, &px) in row.iter_mut().zip(&self.prof_x) {
-                        *d /= px * py;
-                    }
-                }
-            }
+            None => self.normalised_blur(dst, false, r, alpha),
             Some(m) => {
                 // Masked pixels of `dst` are 0 already (`high_pass`).
                 for (c, &u) in self.den.iter_mut().zip(m) {
                     *c = if u { 1.0 } else { 0.0 };
                 }
-                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                blur3(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                for ((d, &c), &u) in dst.iter_mut().zip(&self.den).zip(m) {
-                    *d = if u && c > 1e-3 { *d / c } else { 0.0 };
+                self.normalised_blur(dst, true, r, alpha);
+                for (d, &u) in dst.iter_mut().zip(m) {
+                    if !u {
+                        *d = 0.0;
+                    }
+                }
+            }
+        }
+    }
+
+    /// `img = G(img) / G(weight)`, the blur of [`extended_box_for`]'s `(r, alpha)`: with
+    /// `weighted`, the weight in `den` (blurred in place; 0 where that is below 1e-3),
+    /// without, 1 over the view (the blur's `profiles`). `img` holds the weighted values.
+    fn normalised_blur(&mut self, img: &mut [f32], weighted: bool, r: usize, alpha: f32) {
+        let (w, h) = (self.w, self.h);
+        blur3(img, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+        if weighted {
+            blur3(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+            for (d, &c) in img.iter_mut().zip(&self.den) {
+                *d = if c > 1e-3 { *d / c } else { 0.0 };
+            }
+        } else {
+            self.profiles(r, alpha);
+            for (y, row) in img.chunks_exact_mut(w).enumerate() {
+                let py = self.prof_y[y];
+                for (d, &px) in row.iter_mut().zip(&self.prof_x) {
+                    *d /= px * py;
                 }
             }
         }
@@ -205,29 +218,22 @@ impl HighPass {
             }
             return;
         }
-        let (w, h) = (self.w, self.h);
         let (r, alpha) = extended_box_for(sigma);
         match usable {
             None => {
                 dst.copy_from_slice(src);
-                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                self.profiles(r, alpha);
-                for (y, (row, srow)) in dst.chunks_exact_mut(w).zip(src.chunks_exact(w)).enumerate()
-                {
-                    let py = self.prof_y[y];
-                    for ((d, &s), &px) in row.iter_mut().zip(srow).zip(&self.prof_x) {
-                        *d = s - *d / (px * py);
-                    }
+                self.normalised_blur(dst, false, r, alpha);
+                for (d, &s) in dst.iter_mut().zip(src) {
+                    *d = s - *d;
                 }
             }
             Some(m) => {
                 for (((d, c), &s), &u) in dst.iter_mut().zip(self.den.iter_mut()).zip(src).zip(m) {
                     (*d, *c) = if u { (s, 1.0) } else { (0.0, 0.0) };
                 }
-                blur3(dst, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-                blur3(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
+                self.normalised_blur(dst, true, r, alpha);
                 for (((d, &c), &s), &u) in dst.iter_mut().zip(&self.den).zip(src).zip(m) {
-                    *d = if u && c > 1e-3 { s - *d / c } else { 0.0 };
+                    *d = if u && c > 1e-3 { s - *d } else { 0.0 };
                 }
             }
         }
@@ -251,17 +257,7 @@ fn local_mean_at_half(
     let (w2, h2) = (coarse.w, coarse.h);
     let (r, alpha) = extended_box_for(sigma_half);
     match usable {
-        None => {
-            crate::refine::half(src, w, h, half);
-            blur3(half, &mut coarse.tmp, &mut coarse.acc, w2, h2, r, alpha);
-            coarse.profiles(r, alpha);
-            for (y, row) in half.chunks_exact_mut(w2).enumerate() {
-                let py = coarse.prof_y[y];
-                for (d, &px) in row.iter_mut().zip(&coarse.prof_x) {
-                    *d /= px * py;
-                }
-            }
-        }
+        None => crate::refine::half(src, w, h, half),
         Some(m) => {
             for y in 0..h2 {
                 for x in 0..w2 {
@@ -277,21 +273,9 @@ fn local_mean_at_half(
                     coarse.den[y * w2 + x] = 0.25 * n;
                 }
             }
-            blur3(half, &mut coarse.tmp, &mut coarse.acc, w2, h2, r, alpha);
-            blur3(
-                &mut coarse.den,
-                &mut coarse.tmp,
-                &mut coarse.acc,
-                w2,
-                h2,
-                r,
-                alpha,
-            );
-            for (d, &c) in half.iter_mut().zip(&coarse.den) {
-                *d = if c > 1e-3 { *d / c } else { 0.0 };
-            }
         }
     }
+    coarse.normalised_blur(half, usable.is_some(), r, alpha);
     debug_assert!(w == 2 * w2 && h == 2 * h2);
     upsample_bilinear(half, (w2, h2), mean, &mut row[..w2]);
 }
