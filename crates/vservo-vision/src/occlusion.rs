@@ -139,7 +139,7 @@ mod tests {
     /// A key level of a rough texture (σ ≈ 70 grey levels) and its stride-3 grid samples with
     /// the current image's value `cur(x, y, key value)`.
     fn samples(cur: impl Fn(usize, usize, f32) -> f32) -> (KeyLevel, Vec<Sample>) {
-        let mut level = KeyLevel::new(N, N);
+        let mut level = KeyLevel::new(N, N, 0);
         for (i, v) in level.rkey.iter_mut().enumerate() {
             *v = ((i * 7919 + i / N * 104_729) % 251) as f32 - 125.0;
         }

@@ -79,6 +79,13 @@ pub(crate) struct KeyLevel {
     pub(crate) grid_v: Vec<f32>,
 }
 
+/// The most pixels of a `w x h` level's refinement grid at `stride`: every `stride`-th column and
+/// row, whatever the margin.
+pub(crate) fn grid_pixels(w: usize, h: usize, stride: usize) -> usize {
+    let s = stride.max(1);
+    w.div_ceil(s) * h.div_ceil(s)
+}
+
 /// A key pixel of [`KeyLevel::grid`]: its index `y·w + x`, column and row.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct GridPixel {
@@ -88,7 +95,9 @@ pub(crate) struct GridPixel {
 }
 
 impl KeyLevel {
-    pub(crate) fn new(w: usize, h: usize) -> Self {
+    /// A `w x h` level whose [`KeyLevel::grid`] holds up to `grid_capacity` pixels
+    /// ([`grid_pixels`]; 0 for a level that is not refined projectively).
+    pub(crate) fn new(w: usize, h: usize, grid_capacity: usize) -> Self {
         Self {
             w,
             h,
@@ -98,9 +107,9 @@ impl KeyLevel {
             usable: vec![true; w * h],
             selective: false,
             strong: vec![true; w * h],
-            grid: Vec::with_capacity(w * h),
-            grid_u: Vec::with_capacity(w * h),
-            grid_v: Vec::with_capacity(w * h),
+            grid: Vec::with_capacity(grid_capacity),
+            grid_u: Vec::with_capacity(grid_capacity),
+            grid_v: Vec::with_capacity(grid_capacity),
         }
     }
 
@@ -277,11 +286,11 @@ pub(crate) struct Scratch {
 }
 
 impl Scratch {
-    /// For levels of at most `w x h` pixels.
-    pub(crate) fn new(w: usize, h: usize) -> Self {
+    /// For levels of at most `w x h` pixels and projective grids of `grid_capacity`.
+    pub(crate) fn new(w: usize, h: usize, grid_capacity: usize) -> Self {
         Self {
             samples: Vec::with_capacity(w * h),
-            grid: GridGeometry::new(w * h),
+            grid: GridGeometry::new(grid_capacity),
             row_x: vec![0.0; w],
             row_y: vec![0.0; w],
             abs: Vec::with_capacity(w * h),
@@ -850,7 +859,7 @@ mod tests {
         // keep only the right half; the selection per block keeps the strongest half of every
         // block, all over the view.
         let kept = |n: usize, fraction: f64| {
-            let mut level = KeyLevel::new(n, n);
+            let mut level = KeyLevel::new(n, n, grid_pixels(n, n, 3));
             for (i, v) in level.rkey.iter_mut().enumerate() {
                 *v = ((i * 7919) % 251) as f32 * ((i % n) as f32 / n as f32);
             }

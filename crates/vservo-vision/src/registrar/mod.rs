@@ -344,6 +344,7 @@ impl Registrar {
         }
 
         let lp_map = LogPolarMap::new(w, h, r_min, r_max, lr, lc);
+        let grid = refine::grid_pixels(w, h, cfg.refine_stride);
 
         Ok(Self {
             weight: gaussian_weights(w, h, cfg.translation_sigma_px),
@@ -379,13 +380,13 @@ impl Registrar {
             phase_rot180: phase,
             lp_map,
             key_set: false,
-            levels: [KeyLevel::new(w, h), KeyLevel::new(w / 2, h / 2)],
+            levels: [KeyLevel::new(w, h, grid), KeyLevel::new(w / 2, h / 2, 0)],
             cur_r: vec![0.0; w * h],
             cur_r_sigma: f64::NAN,
             cur_half: vec![0.0; (w / 2) * (h / 2)],
             high_pass: HighPass::new(w, h),
             windowed: vec![0.0; w * h],
-            scratch: Scratch::new(w, h),
+            scratch: Scratch::new(w, h, grid),
             key_spec: vec![Complex32::new(0.0, 0.0); spec_len],
             key_spec_t: vec![Complex32::new(0.0, 0.0); spec_len],
             key_lp_spec: vec![Complex32::new(0.0, 0.0); lp_spec_len],
