@@ -57,18 +57,22 @@ pub(crate) struct HighPass {
     acc: Vec<f32>,
     prof_x: Vec<f32>,
     prof_y: Vec<f32>,
-    /// The half-resolution filter of a wide high-pass ([`HALF_RES_MIN_SIGMA`]), and the
-    /// image (and the usable weight) averaged over 2x2 pixels for it; `None` for a view too
-    /// small to halve.
+    /// The half-resolution filter of a wide high-pass ([`HALF_RES_MIN_SIGMA`]), and the image
+    /// averaged over 2x2 pixels for it; `None` for a view too small to halve or with an odd
+    /// side.
     coarse: Option<Box<HighPass>>,
     half_img: Vec<f32>,
 }
 
-/// The high-pass's local mean from this σ (px) on is blurred at half resolution and
-/// interpolated back: a Gaussian this wide has nothing left at the frequencies that halving
-/// folds over (at σ = 8 px, e^−79 at a quarter cycle per pixel), and its running sums cost a
-/// quarter. Measured at 256² (issue 16): the band-pass of σ = 8 and 1 px 400 → 300 µs.
-const HALF_RES_MIN_SIGMA: f64 = 4.0;
+/// From this σ (px) on, the high-pass's local mean is blurred at half resolution and
+/// interpolated back: a Gaussian this wide has little left at the quarter cycle per pixel that
+/// halving folds over (e^−11 at 6 px, e^−79 at 8), and its running sums cost a quarter.
+/// Measured (`the_half_resolution_local_mean_is_the_full_resolution_one`, worst pixel against
+/// the band-passed texture's RMS): 2.2 % at σ = 8, 4.3 % at 6, 15 % at 4, 67 % at 2; at 256²
+/// the band-pass of σ = 8 and 1 px 400 → 300 µs (issue 16). The key (σ = 8 at 256²) and a
+/// current image zoomed out by more than 4/3 (its σ is the key's times the scale) then take
+/// different paths, which differ by that measured error of the key's.
+const HALF_RES_MIN_SIGMA: f64 = 6.0;
 
 /// Variance (px²) that the 2x2 average and the bilinear interpolation back add to the
 /// half-resolution blur: a box of two pixels (1/4) and a tent of half-width two (2/3).
@@ -204,15 +208,19 @@ impl HighPass {
         {
             let sigma_half = ((sigma * sigma - HALF_RES_VARIANCE) / 4.0).sqrt();
             let planes = (&mut self.half_img[..], &mut self.acc[..]);
+            let weight = usable.is_some().then_some(&mut self.den[..]);
             let size = (self.w, self.h);
-            local_mean_at_half(coarse, planes, src, usable, (dst, size), sigma_half);
-            for (d, &s) in dst.iter_mut().zip(src) {
-                *d = s - *d;
-            }
-            if let Some(m) = usable {
-                for (d, &u) in dst.iter_mut().zip(m) {
-                    if !u {
-                        *d = 0.0;
+            local_mean_at_half(coarse, planes, src, usable, (dst, weight, size), sigma_half);
+            match usable {
+                None => {
+                    for (d, &s) in dst.iter_mut().zip(src) {
+                        *d = s - *d;
+                    }
+                }
+                Some(m) => {
+                    // As at full resolution: 0 where no usable pixel is near.
+                    for (((d, &c), &s), &u) in dst.iter_mut().zip(&self.den).zip(src).zip(m) {
+                        *d = if u && c > 1e-3 { s - *d } else { 0.0 };
                     }
                 }
             }
@@ -243,15 +251,15 @@ impl HighPass {
 /// `mean` (full resolution) = the local mean of `src` under `usable`, computed on the 2x2
 /// averages of `src` (and of the usable weight) with the half-resolution filter `coarse` at
 /// `sigma_half` (half-resolution px), normalised as [`HighPass::apply`] says, and interpolated
-/// back bilinearly (0 where no usable pixel is near). `half` holds `coarse`'s image, `row` is
-/// scratch of a row of `mean`; `src` and `mean` are `w x h` with `w/2 x h/2` the size of
-/// `coarse`.
+/// back bilinearly (0 where no usable pixel is near), and under a mask the blurred usable
+/// weight likewise into `weight`. `half` holds `coarse`'s image, `row` is scratch of a row of
+/// `mean`; `src`, `mean` and `weight` are `w x h` with `w/2 x h/2` the size of `coarse`.
 fn local_mean_at_half(
     coarse: &mut HighPass,
     (half, row): (&mut [f32], &mut [f32]),
     src: &[f32],
     usable: Option<&[bool]>,
-    (mean, (w, h)): (&mut [f32], (usize, usize)),
+    (mean, weight, (w, h)): (&mut [f32], Option<&mut [f32]>, (usize, usize)),
     sigma_half: f64,
 ) {
     let (w2, h2) = (coarse.w, coarse.h);
@@ -278,6 +286,9 @@ fn local_mean_at_half(
     coarse.normalised_blur(half, usable.is_some(), r, alpha);
     debug_assert!(w == 2 * w2 && h == 2 * h2);
     upsample_bilinear(half, (w2, h2), mean, &mut row[..w2]);
+    if let Some(weight) = weight {
+        upsample_bilinear(&coarse.den, (w2, h2), weight, &mut row[..w2]);
+    }
 }
 
 /// Bilinear interpolation of the `w2 x h2` image `half` of 2x2 averages onto the `2·w2 x
@@ -660,10 +671,12 @@ mod tests {
 
     #[test]
     fn the_half_resolution_local_mean_is_the_full_resolution_one() {
-        // A rough texture on a ramp, 96 x 80 (even) and 97 x 81 (odd sides), with and without a
-        // mask: the band-pass through the half-resolution mean against the one of the same
-        // width at full resolution.
-        for (w, h) in [(96usize, 80usize), (97, 81)] {
+        // A rough texture on a ramp, 96 x 80, with and without a mask: the band-pass through
+        // the half-resolution mean against the one of the same width at full resolution, at
+        // the key's σ and at the narrowest that takes the half-resolution path (narrower ones
+        // are the full-resolution path itself).
+        let (w, h) = (96usize, 80usize);
+        for sigma in [8.0, HALF_RES_MIN_SIGMA, 5.9] {
             let src: Vec<f32> = (0..w * h)
                 .map(|i| {
                     let (x, y) = ((i % w) as f32, (i / w) as f32);
@@ -675,8 +688,10 @@ mod tests {
             let usable: Vec<bool> = (0..w * h).map(|i| !(i % w > 60 && i / w < 20)).collect();
             for mask in [None, Some(&usable[..])] {
                 let (mut fast, mut slow) = (vec![0.0; w * h], vec![0.0; w * h]);
-                HighPass::new(w, h).apply(&src, mask, &mut fast, 8.0, 1.0);
-                HighPass::new_single(w, h).apply(&src, mask, &mut slow, 8.0, 1.0);
+                let mut half = HighPass::new(w, h);
+                assert!(half.coarse.is_some());
+                half.apply(&src, mask, &mut fast, sigma, 1.0);
+                HighPass::new_single(w, h).apply(&src, mask, &mut slow, sigma, 1.0);
                 let worst = fast
                     .iter()
                     .zip(&slow)
@@ -684,13 +699,19 @@ mod tests {
                     .fold(0.0f32, f32::max);
                 let texture = slow.iter().map(|v| v * v).sum::<f32>() / (w * h) as f32;
                 assert!(
-                    worst < 0.05 * texture.sqrt(),
-                    "{w}x{h}, mask {}: {worst} against an RMS of {}",
+                    if sigma < HALF_RES_MIN_SIGMA {
+                        worst <= 0.0
+                    } else {
+                        worst < 0.05 * texture.sqrt()
+                    },
+                    "σ {sigma}, mask {}: {worst} against an RMS of {}",
                     mask.is_some(),
                     texture.sqrt()
                 );
             }
         }
+        // An odd side keeps the full-resolution blur.
+        assert!(HighPass::new(97, 80).coarse.is_none());
     }
 
     #[test]

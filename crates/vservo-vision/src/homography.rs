@@ -157,8 +157,9 @@ fn ratio_table() -> &'static RatioTable {
 /// a table, for the fine level's positions loop to vectorise: three Newton steps from
 /// `(1 + 2a)/(1 + 3a)` (which has the root's series to a², error 3a³). Within 1e-4 px of the
 /// root at 225 px (a 256² view's corners) over `a` in `[−0.139, 0.6]`, f32's own rounding
-/// there being ~3e-5 px (unit test); `a` is clamped to that range as [`Radial::distort`]'s
-/// table clamps to its own.
+/// there being ~3e-5 px (unit test); `a` is clamped to that range. Below it, nearer the fold
+/// of `U` at −4/27 (the corners of a view wider than high), Newton's steps slow down:
+/// [`sample_grid`] takes those points' ratio from [`Radial::distort`]'s table.
 #[inline(always)]
 fn distort_ratio(a: f32) -> f32 {
     let a = a.clamp(RATIO_FOLD_NEAR as f32, RATIO_HI as f32);
@@ -421,8 +422,8 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 /// ([`KeyLevel::grid`]), or at `U⁻¹(H·U(q))` with `radial`; returns the number of grid pixels,
 /// sampled or not (outside the overlap).
 ///
-/// In two passes: the positions (in f32, exact to ~1e-5 px over a 256² view; branch-free, so
-/// the loop vectorises), then the gather. One loop doing both, in f64 and with the ratio
+/// In two passes: the positions (in f32, within 1e-4 px over a 256² view; branch-free, so the
+/// loop vectorises), then the gather. One loop doing both, in f64 and with the ratio
 /// table of [`Radial::distort`], took 55 ns a sample, these two 19 ns (issue 16).
 #[allow(
     clippy::too_many_arguments,
@@ -447,6 +448,7 @@ fn sample_grid(
         &mut gm.vu,
         &mut gm.dqx,
         &mut gm.dqy,
+        &mut gm.a,
     ] {
         col.resize(n, 0.0);
     }
@@ -461,6 +463,7 @@ fn sample_grid(
     let (px, py) = (&mut gm.x[..n], &mut gm.y[..n]);
     let (ju, jv) = (&mut gm.uu[..n], &mut gm.vu[..n]);
     let (dx, dy) = (&mut gm.dqx[..n], &mut gm.dqy[..n]);
+    let fold = &mut gm.a[..n];
     for t in 0..n {
         let (u, v) = (gu[t], gv[t]);
         let q2 = (u * u + v * v) * ir2;
@@ -470,6 +473,7 @@ fn sample_grid(
         let x = (hf[0] * uu + hf[1] * vu + hf[2]) * rz;
         let y = (hf[3] * uu + hf[4] * vu + hf[5]) * rz;
         let p2 = (x * x + y * y) * ir2;
+        fold[t] = k * p2;
         let r = distort_ratio(k * p2);
         px[t] = if z > 1e-6 { x * r } else { f32::NAN };
         py[t] = y * r;
@@ -484,7 +488,17 @@ fn sample_grid(
     let w = level.w;
     let (cx, cy) = ((w as f32 - 1.0) * 0.5, (level.h as f32 - 1.0) * 0.5);
     out.clear();
+    // The ratio [`distort_ratio`] gave the points it clamped (below the fold's neighbourhood).
+    let r_clamped = distort_ratio(RATIO_FOLD_NEAR as f32);
     for (t, ((g, &px), &py)) in level.grid.iter().zip(&gm.x).zip(&gm.y).enumerate() {
+        let (px, py) = match radial {
+            Some(rad) if gm.a[t] < RATIO_FOLD_NEAR as f32 => {
+                let (x, y) = (f64::from(px / r_clamped), f64::from(py / r_clamped));
+                let (x, y) = rad.distort(x, y);
+                (x as f32, y as f32)
+            }
+            _ => (px, py),
+        };
         let inside = px >= x_lo && py >= y_lo && px <= x_hi && py <= y_hi;
         if !(inside && level.usable[g.i as usize]) {
             continue;
@@ -508,11 +522,12 @@ fn sample_grid(
 
 /// The box of current-image positions (centred) a sample may take: `margin` px from the
 /// border ([`grid_bounds`]), and within the bicubic support ([`bicubic_inside`]: below
-/// `side − 2`, with a guard far above f32's rounding).
+/// `side − 2`, with a guard of many times f32's rounding at the side; at the low end `lo − c`
+/// and its sum with `c` are exact, so a position at or above it is at or above `lo ≥ 1`).
 fn cur_bounds(level: &KeyLevel, margin: usize) -> (f32, f32, f32, f32) {
     let (w, h) = (level.w, level.h);
     let (_, (lo, hi_x, hi_y)) = grid_bounds(w, h, (1, margin));
-    let guard = 1.0 / 512.0;
+    let guard = 1.0 / 512.0 + w.max(h) as f64 * 1e-6;
     let (hi_x, hi_y) = (
         hi_x.min(w as f64 - 2.0 - guard),
         hi_y.min(h as f64 - 2.0 - guard),
@@ -767,6 +782,50 @@ mod tests {
         assert!(worst < 1e-4, "{worst} px");
         // Beyond the fold, the ratio is that of the range's end, as the table's.
         assert!((distort_ratio(-0.2) - distort_ratio(RATIO_FOLD_NEAR as f32)).abs() < 1e-7);
+    }
+
+    #[test]
+    fn the_fine_level_samples_where_the_f64_model_says_up_to_a_wide_views_corners() {
+        // A wide view (R half its height, the corners at |p|² = 3.8 R²) and lenses whose
+        // corners come near the fold of U (a = k·|p|²/R² below −0.139 at k = −0.1 and −0.05,
+        // where the f32 ratio hands over to the table), a slight homography; the current image
+        // a ramp in x, which the bicubic reproduces exactly: each sample's value is its column.
+        let (w, h) = (320usize, 192usize);
+        let mut level = KeyLevel::new(w, h, crate::refine::grid_pixels(w, h, 3));
+        for (i, v) in level.rkey.iter_mut().enumerate() {
+            *v = ((i * 7919) % 251) as f32;
+        }
+        level.compute_gradients();
+        level.keep_strongest(1.0, 3, 1);
+        let cur: Vec<f32> = (0..w * h).map(|i| (i % w) as f32).collect();
+        let hm: Homography = [1.01, 0.02, 1.5, -0.01, 0.99, -0.7, 2e-5, -1e-5, 1.0];
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let mut scratch = Scratch::new(w, h, level.grid.len());
+        for k in [-0.1, -0.05, 0.0, 0.08] {
+            let rad = Radial::new(k, w, h);
+            sample_grid(
+                &level,
+                &cur,
+                None,
+                &hm,
+                Some(rad),
+                1,
+                &mut scratch.grid,
+                &mut scratch.samples,
+            );
+            assert!(scratch.samples.len() > level.grid.len() / 2, "k {k}");
+            let worst = scratch
+                .samples
+                .iter()
+                .map(|s| {
+                    let (u, v) = rad.undistort(f64::from(s.x) - cx, f64::from(s.y) - cy);
+                    let (pu, pv) = apply(&hm, u, v).unwrap_or((f64::NAN, f64::NAN));
+                    let (px, _) = rad.distort(pu, pv);
+                    (f64::from(s.v) - (px + cx)).abs()
+                })
+                .fold(0.0, f64::max);
+            assert!(worst < 2e-3, "k {k}: {worst} px");
+        }
     }
 
     #[test]

@@ -251,6 +251,9 @@ pub(crate) struct Params {
     /// Key pixels closer than `margin.0` to the key's border and current positions closer than
     /// `margin.1` to the current image's are left out (px): where the high-pass filter's
     /// window was cut by the border (its width differs between the images with the scale).
+    /// The projective level (`crate::homography`) walks the level's grid instead
+    /// ([`KeyLevel::grid`], built by [`KeyLevel::keep_strongest`] with the same stride and
+    /// `margin.0`) and reads only `margin.1`.
     pub(crate) margin: (usize, usize),
     /// Find the occluded blocks once converged and leave them out of further steps
     /// ([`crate::occlusion`]; the projective fine level only).
@@ -312,6 +315,8 @@ pub(crate) struct GridGeometry {
     /// The key displacement of a change of the radial coefficient (`crate::homography`).
     pub(crate) dqx: Vec<f32>,
     pub(crate) dqy: Vec<f32>,
+    /// `k·|p|²/R²` of the position before `U⁻¹` (`crate::homography`'s distortion ratio).
+    pub(crate) a: Vec<f32>,
 }
 
 impl GridGeometry {
@@ -324,6 +329,7 @@ impl GridGeometry {
             vu: col(),
             dqx: col(),
             dqy: col(),
+            a: col(),
         }
     }
 }
@@ -457,8 +463,9 @@ fn sample(
     out.clear();
     let mut total = 0;
     let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
-    // Within the bicubic support too, `[1, side − 2)`, with a guard far above f32's rounding.
-    let guard = 1.0 / 512.0;
+    // Within the bicubic support too, `[1, side − 2)`, with a guard of many times f32's
+    // rounding at the side.
+    let guard = 1.0 / 512.0 + w.max(h) as f64 * 1e-6;
     let (x_lo, y_lo) = (lo.max(1.0) as f32, lo.max(1.0) as f32);
     let x_hi = hi_x.min(w as f64 - 2.0 - guard) as f32;
     let y_hi = hi_y.min(h as f64 - 2.0 - guard) as f32;
@@ -469,8 +476,8 @@ fn sample(
         let q0 = Complex64::new(m as f64 - cx, y as f64 - cy);
         let p0 = warp.b * q0 + warp.c;
         let (px0, py0) = ((p0.re + cx) as f32, (p0.im + cy) as f32);
-        // The row's positions first (in f32: within ~2e-5 px over 256 px; the loop
-        // vectorises), then the gather.
+        // The row's positions first (in f32: within ~1e-7 of the side, 2e-5 px over 256 px; the
+        // loop vectorises), then the gather.
         for (j, (rx, ry)) in row_x.iter_mut().zip(row_y.iter_mut()).enumerate() {
             let jf = j as f32;
             (*rx, *ry) = (px0 + jf * sx, py0 + jf * sy);
