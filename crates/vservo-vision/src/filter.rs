@@ -203,6 +203,7 @@ impl HighPass {
             }
             return;
         }
+        // `dst` = the local mean (and under a mask `den` the blurred usable weight).
         if sigma >= HALF_RES_MIN_SIGMA
             && let Some(coarse) = self.coarse.as_deref_mut()
         {
@@ -211,35 +212,28 @@ impl HighPass {
             let weight = usable.is_some().then_some(&mut self.den[..]);
             let size = (self.w, self.h);
             local_mean_at_half(coarse, planes, src, usable, (dst, weight, size), sigma_half);
+        } else {
+            let (r, alpha) = extended_box_for(sigma);
             match usable {
-                None => {
-                    for (d, &s) in dst.iter_mut().zip(src) {
-                        *d = s - *d;
-                    }
-                }
+                None => dst.copy_from_slice(src),
                 Some(m) => {
-                    // As at full resolution: 0 where no usable pixel is near.
-                    for (((d, &c), &s), &u) in dst.iter_mut().zip(&self.den).zip(src).zip(m) {
-                        *d = if u && c > 1e-3 { s - *d } else { 0.0 };
+                    for (((d, c), &s), &u) in
+                        dst.iter_mut().zip(self.den.iter_mut()).zip(src).zip(m)
+                    {
+                        (*d, *c) = if u { (s, 1.0) } else { (0.0, 0.0) };
                     }
                 }
             }
-            return;
+            self.normalised_blur(dst, usable.is_some(), r, alpha);
         }
-        let (r, alpha) = extended_box_for(sigma);
         match usable {
             None => {
-                dst.copy_from_slice(src);
-                self.normalised_blur(dst, false, r, alpha);
                 for (d, &s) in dst.iter_mut().zip(src) {
                     *d = s - *d;
                 }
             }
             Some(m) => {
-                for (((d, c), &s), &u) in dst.iter_mut().zip(self.den.iter_mut()).zip(src).zip(m) {
-                    (*d, *c) = if u { (s, 1.0) } else { (0.0, 0.0) };
-                }
-                self.normalised_blur(dst, true, r, alpha);
+                // 0 where no usable pixel is near.
                 for (((d, &c), &s), &u) in dst.iter_mut().zip(&self.den).zip(src).zip(m) {
                     *d = if u && c > 1e-3 { s - *d } else { 0.0 };
                 }
