@@ -85,15 +85,9 @@ impl HighPass {
         let (w2, h2) = (w / 2, h / 2);
         let halves = w2 >= 16 && h2 >= 16 && w.is_multiple_of(2) && h.is_multiple_of(2);
         Self {
-            w,
-            h,
-            tmp: vec![0.0; w * h],
-            den: vec![0.0; w * h],
-            acc: vec![0.0; w.max(h)],
-            prof_x: vec![0.0; w],
-            prof_y: vec![0.0; h],
             coarse: halves.then(|| Box::new(HighPass::new_single(w2, h2))),
             half_img: vec![0.0; if halves { w2 * h2 } else { 0 }],
+            ..Self::new_single(w, h)
         }
     }
 
