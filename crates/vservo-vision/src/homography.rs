@@ -16,7 +16,7 @@ use crate::refine::{
     GridGeometry, KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, grid_bounds,
     robust_sigma, solve, weight,
 };
-use crate::warp::bicubic_inside;
+use crate::warp::{bicubic_inside, bicubic_inside_max};
 
 /// A homography key → current in centred pixel coordinates, row-major, `h[8] = 1`.
 pub(crate) type Homography = [f64; 9];
@@ -521,17 +521,14 @@ fn sample_grid(
 }
 
 /// The box of current-image positions (centred) a sample may take: `margin` px from the
-/// border ([`grid_bounds`]), and within the bicubic support ([`bicubic_inside`]: below
-/// `side − 2`, with a guard of many times f32's rounding at the side; at the low end `lo − c`
-/// and its sum with `c` are exact, so a position at or above it is at or above `lo ≥ 1`).
+/// border ([`grid_bounds`]), and within the bicubic support ([`bicubic_inside_max`]; at the
+/// low end `lo − c` and its sum with `c` are exact, so a position at or above it is at or above
+/// `lo ≥ 1`).
 fn cur_bounds(level: &KeyLevel, margin: usize) -> (f32, f32, f32, f32) {
     let (w, h) = (level.w, level.h);
     let (_, (lo, hi_x, hi_y)) = grid_bounds(w, h, (1, margin));
-    let guard = 1.0 / 512.0 + w.max(h) as f64 * 1e-6;
-    let (hi_x, hi_y) = (
-        hi_x.min(w as f64 - 2.0 - guard),
-        hi_y.min(h as f64 - 2.0 - guard),
-    );
+    let (max_x, max_y) = bicubic_inside_max(w, h);
+    let (hi_x, hi_y) = (hi_x.min(max_x), hi_y.min(max_y));
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     (
         (lo - cx) as f32,

@@ -17,7 +17,7 @@
 use rustfft::num_complex::Complex64;
 
 use crate::occlusion::Occlusion;
-use crate::warp::bicubic_inside;
+use crate::warp::{bicubic_inside, bicubic_inside_max};
 
 /// The similarity warp key → current: `p = b·q + c` in centred complex coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -463,12 +463,10 @@ fn sample(
     out.clear();
     let mut total = 0;
     let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
-    // Within the bicubic support too, `[1, side − 2)`, with a guard of many times f32's
-    // rounding at the side.
-    let guard = 1.0 / 512.0 + w.max(h) as f64 * 1e-6;
+    // Within the bicubic support too.
+    let (max_x, max_y) = bicubic_inside_max(w, h);
     let (x_lo, y_lo) = (lo.max(1.0) as f32, lo.max(1.0) as f32);
-    let x_hi = hi_x.min(w as f64 - 2.0 - guard) as f32;
-    let y_hi = hi_y.min(h as f64 - 2.0 - guard) as f32;
+    let (x_hi, y_hi) = (hi_x.min(max_x) as f32, hi_y.min(max_y) as f32);
     let xs = (m..w - m).step_by(stride);
     let nx = xs.len();
     let (row_x, row_y) = (&mut rows.0[..nx], &mut rows.1[..nx]);

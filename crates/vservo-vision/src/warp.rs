@@ -135,8 +135,15 @@ pub(crate) fn bicubic(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option
     ))
 }
 
+/// The highest column and row [`bicubic_inside`] takes in a `w x h` image, below `side − 2`
+/// with a guard of many times f32's rounding at the side (its lowest is 1, exact in f32).
+pub(crate) fn bicubic_inside_max(w: usize, h: usize) -> (f64, f64) {
+    let guard = 1.0 / 512.0 + w.max(h) as f64 * 1e-6;
+    (w as f64 - 2.0 - guard, h as f64 - 2.0 - guard)
+}
+
 /// [`bicubic`] in f32 for a point the caller has checked to lie in `[1, w − 2) x [1, h − 2)`
-/// (the 4x4 support inside the image).
+/// (the 4x4 support inside the image; [`bicubic_inside_max`]).
 #[inline(always)]
 pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
     let (ix, iy) = (x as i32, y as i32);
