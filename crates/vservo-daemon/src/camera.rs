@@ -4,7 +4,6 @@
 //! [`FrameSink`]: newest frame wins, never blocking the source.
 
 use std::path::Path;
-use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -33,25 +32,21 @@ pub struct Frame {
     pub pixels: Vec<u8>,
 }
 
-/// Where camera sources put frames: a single-slot mailbox plus a wake-up of the consumer.
+/// Where camera sources put frames: a single-slot mailbox that wakes its consumer.
 #[derive(Debug, Default)]
 pub struct FrameSink {
     mailbox: Mailbox<Frame>,
-    consumer: OnceLock<std::thread::Thread>,
 }
 
 impl FrameSink {
     /// Registers the thread to wake on each new frame (the vision thread).
     pub fn set_consumer(&self, thread: std::thread::Thread) {
-        self.consumer.set(thread).ok();
+        self.mailbox.set_consumer(thread);
     }
 
     /// Hands over a frame, replacing an unprocessed one, and wakes the consumer.
     pub fn publish(&self, frame: Frame) {
         self.mailbox.publish(frame);
-        if let Some(t) = self.consumer.get() {
-            t.unpark();
-        }
     }
 
     /// The newest unprocessed frame.

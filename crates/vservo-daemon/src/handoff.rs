@@ -5,8 +5,11 @@
 //! capacity 1 and `force_push`); the consumer takes the newest value if there is one
 //! ([`Mailbox::take`], never blocks) and keeps it for as long as it needs it. A value that was
 //! overwritten before being taken is counted ([`Mailbox::overwritten`]), which is how skipped
-//! camera frames show up.
+//! camera frames show up. A consumer that sleeps between values registers its thread
+//! ([`Mailbox::set_consumer`]); each publish then unparks it, so it can wait with
+//! `std::thread::park_timeout` and act on a value as soon as it is there.
 
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crossbeam_queue::ArrayQueue;
@@ -17,6 +20,7 @@ pub struct Mailbox<T> {
     slot: ArrayQueue<T>,
     published: AtomicU64,
     overwritten: AtomicU64,
+    consumer: OnceLock<std::thread::Thread>,
 }
 
 impl<T> Default for Mailbox<T> {
@@ -33,15 +37,25 @@ impl<T> Mailbox<T> {
             slot: ArrayQueue::new(1),
             published: AtomicU64::new(0),
             overwritten: AtomicU64::new(0),
+            consumer: OnceLock::new(),
         }
     }
 
-    /// Puts `value` in the mailbox, replacing (and returning) an untaken older one.
+    /// Registers the thread to unpark on each publish (the first registration stays).
+    pub fn set_consumer(&self, thread: std::thread::Thread) {
+        self.consumer.set(thread).ok();
+    }
+
+    /// Puts `value` in the mailbox, replacing (and returning) an untaken older one, and
+    /// unparks the consumer.
     pub fn publish(&self, value: T) -> Option<T> {
         self.published.fetch_add(1, Ordering::Relaxed);
         let old = self.slot.force_push(value);
         if old.is_some() {
             self.overwritten.fetch_add(1, Ordering::Relaxed);
+        }
+        if let Some(t) = self.consumer.get() {
+            t.unpark();
         }
         old
     }
@@ -49,6 +63,11 @@ impl<T> Mailbox<T> {
     /// Takes the newest value, if one was published since the last take.
     pub fn take(&self) -> Option<T> {
         self.slot.pop()
+    }
+
+    /// Whether a value waits to be taken.
+    pub fn is_full(&self) -> bool {
+        self.slot.is_full()
     }
 
     /// Values published so far.

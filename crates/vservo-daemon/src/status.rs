@@ -181,7 +181,8 @@ pub struct Summary {
     pub connects: u64,
     /// Lateness of the control thread's wake-ups against their schedule (tick jitter).
     pub tick_lateness: Percentiles,
-    /// Publish (vision) to use (control) of measurements, including the wait for the tick.
+    /// Publish (vision) to use (control) of measurements: the control thread's wake-up (a
+    /// measurement gets its tick at once, not at the next slot).
     pub handoff: Percentiles,
     /// Frame capture to the first command computed from it.
     pub capture_to_command: Percentiles,

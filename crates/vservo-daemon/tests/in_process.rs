@@ -1,21 +1,23 @@
 //! The daemon as a library, started in-process with a config struct against an in-process
-//! sim-robot (how `vservo demo` runs it): the link reconnects after the robot drops it, and a
-//! stop ends the run with a Stop.
+//! sim-robot (how `vservo demo` runs it): the link reconnects after the robot drops it, a stop
+//! ends the run with a Stop, and a measurement gets its control tick at once.
 
 use std::time::{Duration, Instant};
 
 use sim_robot::loopback::Loopback;
 use vservo_daemon::{Config, Daemon, Options, State};
-use vservo_testkit::{small_sim, still_reference};
+use vservo_testkit::{small_sim, still_reference, temp_dir};
+
+/// The link key, generated for one test, in a file only its owner can read.
+fn link_key(test: &str) -> (std::path::PathBuf, vservo_proto::Psk) {
+    let key_file = temp_dir(&format!("in-process-{test}")).join("link.key");
+    let key = vservo_proto::write_new_key_file(&key_file).unwrap();
+    (key_file, key)
+}
 
 #[test]
 fn link_reconnects_after_the_robot_drops_it_and_stop_ends_the_run() {
-    // The link key, generated for this test, in a file only its owner can read.
-    let dir = std::env::temp_dir().join(format!("vservo-in-process-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    std::fs::create_dir_all(&dir).unwrap();
-    let key_file = dir.join("link.key");
-    let key = vservo_proto::write_new_key_file(&key_file).unwrap();
+    let (key_file, key) = link_key("reconnect");
     let mut sim = small_sim(key);
     sim.faults.close_after_s = Some(0.8);
     let robot = Loopback::start(sim).unwrap();
@@ -63,4 +65,60 @@ fn link_reconnects_after_the_robot_drops_it_and_stop_ends_the_run() {
     assert!(summary.connects >= 2, "connects {}", summary.connects);
     assert_eq!(summary.final_state, State::Stopped);
     assert!(summary.frames_processed > 0 && summary.commands > 0);
+}
+
+#[test]
+fn a_measurement_gets_its_control_tick_at_once_not_at_the_next_slot() {
+    // A 50 ms control period: waiting for the next slot would hand a measurement over after
+    // 25 ms at the median (the bound is 5 ms). Woken by the vision thread, the control thread takes it within the
+    // thread's wake-up time.
+    let period_ms = 50.0;
+    let (key_file, key) = link_key("handoff");
+    let robot = Loopback::start(small_sim(key)).unwrap();
+    let addr = robot.addr();
+    let cfg = Config::parse(
+        &format!(
+            "[reference]\nfile = \"in-memory\"\n[camera]\nsize-px = 128\n\
+             [control]\nstart = \"immediate\"\nperiod-s = {}\n\
+             [link]\nrobot = \"{addr}\"\nkey-file = \"{}\"\n\
+             [realtime]\ncontrol-priority = 0\nvision-priority = 0\n",
+            period_ms * 1e-3,
+            key_file.display()
+        ),
+        "test",
+    )
+    .unwrap();
+    let handle = Daemon::start(
+        cfg,
+        Options {
+            reference: Some(still_reference(128, 10.0)),
+            ..Options::default()
+        },
+    )
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline && handle.controller().snapshot().frames.processed < 16 {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let summary = handle.shutdown().unwrap();
+    robot.stop().unwrap();
+    println!("{summary:?}");
+    let (handoff, to_command) = (summary.handoff, summary.arrival_to_command);
+    assert!(
+        handoff.count >= 12,
+        "{} measurements handed over",
+        handoff.count
+    );
+    let bound_us = (period_ms * 1e3 / 10.0) as u64;
+    assert!(
+        handoff.p50_us < bound_us,
+        "handoff p50 {} us: a measurement waited for the next slot of the {period_ms} ms period",
+        handoff.p50_us
+    );
+    assert!(
+        to_command.count >= 12 && to_command.p50_us < bound_us,
+        "arrival to command p50 {} us (n {})",
+        to_command.p50_us,
+        to_command.count
+    );
 }

@@ -1,7 +1,9 @@
 //! The control thread: one [`ControlCore::tick`] per `control.period-s` on an absolute
-//! schedule, fed by the vision thread's newest measurement, the link's newest robot state and
-//! the operator's requests; its commands go to the link, its row to the telemetry, its
-//! [`Snapshot`] to the [`SnapshotBoard`].
+//! schedule, and one more as soon as the vision thread publishes a measurement between two
+//! slots (so that a frame's command does not wait up to a period for the next slot), fed by
+//! the vision thread's newest measurement, the link's newest robot state and the operator's
+//! requests; its commands go to the link, its row to the telemetry, its [`Snapshot`] to the
+//! [`SnapshotBoard`].
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -12,11 +14,12 @@ use crossbeam_channel::Receiver;
 use tracing::warn;
 use vservo_proto::Stop;
 
-use super::{Command, ControlCore, LostReason, State, TickInput, TickOutput};
+use super::{Command, ControlCore, LostReason, Measurement, State, TickInput, TickOutput};
 use crate::camera::FrameSink;
 use crate::clock::now_us;
 use crate::controller::{Numbered, Request};
 use crate::error::DaemonError;
+use crate::handoff::Mailbox;
 use crate::link::{LinkShared, Outgoing, velocity_command};
 use crate::stats::{Histogram, Percentiles};
 use crate::status::{
@@ -125,6 +128,9 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
     let mut stop_requested = false;
     let mut requests_applied = 0u64;
     let mut next = Instant::now();
+    // Whether this tick is a measurement's, between two slots of the schedule.
+    let mut early = false;
+    w.vision.measurements.set_consumer(std::thread::current());
     loop {
         let mut start = false;
         while let Ok(r) = w.requests.try_recv() {
@@ -209,20 +215,31 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
         if core.finished() || (core.is_final() && !link_up) || w.quit.load(Ordering::Acquire) {
             break;
         }
-        // Absolute schedule; after an overrun, start again from now rather than bursting.
-        next += period;
+        // Absolute schedule; after an overrun, start again from now rather than bursting. A
+        // measurement published before the next slot gets its tick at once (the vision thread
+        // unparks this one): a frame's command never waits for the slot. That extra tick
+        // leaves the schedule alone and keeps the last slot's `late`, so it counts towards
+        // `safety.max-late-ticks` while the loop overruns rather than hiding the overrun.
+        if !early {
+            next += period;
+        }
         let now_i = Instant::now();
-        let late_by = if next > now_i {
-            std::thread::sleep(next - now_i);
-            next.elapsed()
-        } else {
+        early = false;
+        let late_by = if next <= now_i {
             let by = now_i - next;
             next = now_i;
-            by
+            Some(by)
+        } else if park_until(next, &w.vision.measurements) {
+            early = true;
+            None
+        } else {
+            Some(next.elapsed())
         };
-        lateness.record(late_by.as_micros() as u64);
-        // The next tick starts more than a whole period after its slot: the loop overran.
-        late = late_by > period;
+        if let Some(by) = late_by {
+            lateness.record(by.as_micros() as u64);
+            // The next tick starts more than a whole period after its slot: the loop overran.
+            late = by > period;
+        }
     }
     ControlReport {
         ticks: core.ticks(),
@@ -233,6 +250,21 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
         final_state: core.state(),
         z0_m: core.z0_m(),
         theta0_rad: core.theta0_rad(),
+    }
+}
+
+/// Parks the thread until `deadline` or until `measurements` holds one (its publisher unparks
+/// this thread); true for a measurement. Allocates nothing.
+fn park_until(deadline: Instant, measurements: &Mailbox<Measurement>) -> bool {
+    loop {
+        if measurements.is_full() {
+            return true;
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            return false;
+        }
+        std::thread::park_timeout(deadline - now);
     }
 }
 
