@@ -39,9 +39,10 @@ pub struct FrameSink {
 }
 
 impl FrameSink {
-    /// Registers the thread to wake on each new frame (the vision thread).
-    pub fn set_consumer(&self, thread: std::thread::Thread) {
-        self.mailbox.set_consumer(thread);
+    /// Registers the thread to wake on each new frame (the vision thread); false when another
+    /// was registered before (it stays).
+    pub fn set_consumer(&self, thread: std::thread::Thread) -> bool {
+        self.mailbox.set_consumer(thread)
     }
 
     /// Hands over a frame, replacing an unprocessed one, and wakes the consumer.

@@ -41,9 +41,10 @@ impl<T> Mailbox<T> {
         }
     }
 
-    /// Registers the thread to unpark on each publish (the first registration stays).
-    pub fn set_consumer(&self, thread: std::thread::Thread) {
-        self.consumer.set(thread).ok();
+    /// Registers the thread to unpark on each publish. The first registration stays: false
+    /// when another thread was registered before.
+    pub fn set_consumer(&self, thread: std::thread::Thread) -> bool {
+        self.consumer.set(thread).is_ok()
     }
 
     /// Puts `value` in the mailbox, replacing (and returning) an untaken older one, and

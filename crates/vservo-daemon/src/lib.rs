@@ -5,9 +5,10 @@
 //! the reference frame nearest in time (or the key) with `vservo-vision` and publishes
 //! {ξ_c, capture time, peak, relay} ([`vision`]); a lock-free single-slot **handoff**
 //! ([`handoff::Mailbox`]) gives the **control thread** the newest measurement without blocking
-//! either side, and wakes it for a tick at once; the control thread ([`control::ControlCore`]) runs Eq. (7) (Eq. (1) with the
-//! feedforward term off) with `J_const` of Eq. (12), velocity and acceleration limits, online
-//! `Z0`/`Θ0` estimation (§5), in the paper's per-frame mode or the default lag-preview mode,
+//! either side, and wakes it for a tick at once; the control thread ([`control::ControlCore`])
+//! runs Eq. (7) (Eq. (1) with the feedforward term off) with `J_const` of Eq. (12), velocity
+//! and acceleration limits, online `Z0`/`Θ0` estimation (§5), in the paper's per-frame mode or
+//! the default lag-preview mode,
 //! and hands commands to the **link thread** ([`link`]: tokio TCP client, handshake, heartbeat,
 //! reconnect with backoff, robot state back to control; or, with `link.kind = "ur-rtde"`,
 //! [`ur_link`]: a Universal Robots controller through RTDE behind the same

@@ -58,7 +58,8 @@ pub struct Latency {
 /// The run's latency histograms so far in Prometheus' buckets, as of one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Histograms {
-    /// Lateness of the control thread's wake-ups against their schedule (one per tick).
+    /// Lateness of the control thread's wake-ups against their schedule (one per slot; not
+    /// the measurements' ticks between slots).
     pub tick_lateness: Buckets,
     /// A frame's capture to the first command computed from it (one per frame).
     pub capture_to_command: Buckets,

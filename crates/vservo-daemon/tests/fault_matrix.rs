@@ -195,6 +195,7 @@ impl Sim {
             robot_state,
             robot_fault: std::mem::take(&mut self.faults.fault_message),
             late: self.faults.late,
+            extra: false,
         });
         if !self.faults.link_down {
             match out.command {

@@ -245,8 +245,9 @@ pub enum Start {
 pub struct ControlConfig {
     /// `paper` or `preview`. Default `preview`.
     pub mode: Mode,
-    /// Control tick period, s, 0.001..=1 (`preview`; `paper` sends one command per frame but
-    /// still checks for new frames at this period). Default 0.001.
+    /// Control tick period, s, 0.001..=1 (`preview`; `paper` sends one command per frame). A
+    /// measurement also gets a tick as soon as it is published, between two periods' slots.
+    /// Default 0.001.
     pub period_s: f64,
     /// Feedback gain λ, 1/s (§6.2: 1.5). Default 1.5.
     pub lambda: f64,
@@ -578,7 +579,8 @@ pub struct SafetyConfig {
     /// Running needs the robot's last applied command within this many commands of the last
     /// one sent, [1, 100000]. Default 100.
     pub max_unapplied_commands: u32,
-    /// This many consecutive control ticks each later than one period: `Lost`, [1, 100000].
+    /// This many consecutive control ticks each later than one period: `Lost`, [1, 100000]
+    /// (the schedule's slots; a measurement's tick between them neither counts nor clears).
     /// Default 20.
     pub max_late_ticks: u32,
     /// Largest linear speed |(vx, vy, vz)|, m/s, (0, 10]; the per-axis limits are

@@ -1,4 +1,5 @@
-//! The control core: one [`ControlCore::tick`] per control period, pure computation.
+//! The control core: one [`ControlCore::tick`] per control period (and one per measurement
+//! between two periods' slots, [`TickInput::extra`]), pure computation.
 //!
 //! It owns the state machine ([`State`]), the law (Eq. (7) via `vservo-control`, Eq. (1) when the
 //! feedforward term is off), the velocity and acceleration limits, and the online depth
@@ -379,11 +380,13 @@ impl ControlCore {
         if input.robot_fault {
             self.fault_seen = true;
         }
-        self.late_run = if input.late {
-            self.late_run.saturating_add(1)
-        } else {
-            0
-        };
+        if !input.extra {
+            self.late_run = if input.late {
+                self.late_run.saturating_add(1)
+            } else {
+                0
+            };
+        }
         let mut fresh = false;
         if let Some(m) = input.measurement {
             let finite = m.feature.0.iter().all(|x| x.is_finite());
@@ -783,6 +786,35 @@ mod tests {
             robot_state: Some(robot_state(now_us)),
             ..TickInput::at(now_us)
         }
+    }
+
+    #[test]
+    fn an_extra_tick_between_slots_neither_counts_nor_clears_late_ticks() {
+        let mut c = core("[safety]\nmax-late-ticks = 3\n");
+        let mut now = T0;
+        let mut tick = |c: &mut ControlCore, late: bool, extra: bool| {
+            now += 1000;
+            let m = Some(measurement(now - 500, 0.0));
+            c.tick(&TickInput {
+                late,
+                extra,
+                ..input(now, m)
+            })
+        };
+        assert_eq!(tick(&mut c, false, false).state, State::Running);
+        assert_eq!(tick(&mut c, true, false).late_ticks, 1);
+        // On time as far as its own flag says, but between slots: the count stays.
+        assert_eq!(tick(&mut c, false, true).late_ticks, 1);
+        assert_eq!(tick(&mut c, true, false).late_ticks, 2);
+        // Late by its flag, but between slots: not one more late slot.
+        let out = tick(&mut c, true, true);
+        assert_eq!((out.late_ticks, out.state), (2, State::Running));
+        let out = tick(&mut c, true, false);
+        assert_eq!((out.late_ticks, out.state), (3, State::Lost));
+        assert!(matches!(
+            c.lost_reason(),
+            Some(LostReason::LoopOverrun { ticks: 3 })
+        ));
     }
 
     #[test]

@@ -344,6 +344,10 @@ pub struct TickInput {
     pub robot_fault: bool,
     /// This tick started more than one period late (the loop overran).
     pub late: bool,
+    /// A measurement's tick between two slots of the schedule (the control thread runs one as
+    /// soon as a measurement is published): `late` is not read, and the count of consecutive
+    /// late ticks (`safety.max-late-ticks`) stays as the last slot left it.
+    pub extra: bool,
 }
 
 impl TickInput {
@@ -359,6 +363,7 @@ impl TickInput {
             robot_state: None,
             robot_fault: false,
             late: false,
+            extra: false,
         }
     }
 }

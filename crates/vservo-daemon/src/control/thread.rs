@@ -130,7 +130,9 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
     let mut next = Instant::now();
     // Whether this tick is a measurement's, between two slots of the schedule.
     let mut early = false;
-    w.vision.measurements.set_consumer(std::thread::current());
+    if !w.vision.measurements.set_consumer(std::thread::current()) {
+        warn!("another thread waits for the measurements: commands wait for the tick's slot");
+    }
     loop {
         let mut start = false;
         while let Ok(r) = w.requests.try_recv() {
@@ -160,6 +162,7 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
             robot_state: w.link.states.take(),
             robot_fault,
             late,
+            extra: early,
         };
         core.set_controller_cycle_us(w.link.controller_cycle_us.load(Ordering::Relaxed));
         let out = core.tick(&input);
@@ -218,8 +221,8 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
         // Absolute schedule; after an overrun, start again from now rather than bursting. A
         // measurement published before the next slot gets its tick at once (the vision thread
         // unparks this one): a frame's command never waits for the slot. That extra tick
-        // leaves the schedule alone and keeps the last slot's `late`, so it counts towards
-        // `safety.max-late-ticks` while the loop overruns rather than hiding the overrun.
+        // leaves the schedule, the lateness figures and the late-tick count alone
+        // (`TickInput::extra`).
         if !early {
             next += period;
         }
@@ -254,15 +257,16 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
 }
 
 /// Parks the thread until `deadline` or until `measurements` holds one (its publisher unparks
-/// this thread); true for a measurement. Allocates nothing.
+/// this thread); true for a measurement before the deadline (once it has passed, the slot's
+/// tick takes the measurement). Allocates nothing.
 fn park_until(deadline: Instant, measurements: &Mailbox<Measurement>) -> bool {
     loop {
-        if measurements.is_full() {
-            return true;
-        }
         let now = Instant::now();
         if now >= deadline {
             return false;
+        }
+        if measurements.is_full() {
+            return true;
         }
         std::thread::park_timeout(deadline - now);
     }

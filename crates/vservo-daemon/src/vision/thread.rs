@@ -88,7 +88,9 @@ pub(crate) fn spawn(
         }
         step.stop_preparer();
     })?;
-    frames.set_consumer(thread.thread().clone());
+    if !frames.set_consumer(thread.thread().clone()) {
+        warn!("another thread waits for the camera frames: each frame waits up to 20 ms");
+    }
     Ok(thread)
 }
 
