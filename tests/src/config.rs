@@ -148,6 +148,40 @@ fn write(dir: &Path, text: &str) -> PathBuf {
     config
 }
 
+/// A link key for one in-process test: a new key in `temp_dir(name)/link.key`, a file only
+/// its owner can read, and the key itself (for sim-robot).
+#[must_use]
+pub fn link_key_file(name: &str) -> (PathBuf, vservo_proto::Psk) {
+    let key_file = crate::temp_dir(name).join("link.key");
+    let key = vservo_proto::write_new_key_file(&key_file)
+        .unwrap_or_else(|e| panic!("{}: {e}", key_file.display()));
+    (key_file, key)
+}
+
+/// The daemon's configuration for its in-process tests (`vservo_daemon::Daemon::start` with
+/// the reference in [`vservo_daemon::Options`]): `reference.file = "in-memory"`, a
+/// `size`-px camera, the robot at `robot` with the link key `key_file`, normal scheduling.
+/// `control` and `link` are extra lines of those sections (`control` must set `start`), `more`
+/// further sections.
+#[must_use]
+pub fn in_process_config(
+    size: usize,
+    robot: &str,
+    key_file: &Path,
+    control: &str,
+    link: &str,
+    more: &str,
+) -> vservo_daemon::Config {
+    let text = format!(
+        "[reference]\nfile = \"in-memory\"\n[camera]\nsize-px = {size}\n\
+         [control]\n{control}\n\
+         [link]\nrobot = \"{robot}\"\nkey-file = \"{}\"\n{link}\n\
+         [realtime]\ncontrol-priority = 0\nvision-priority = 0\n{more}",
+        key_file.display()
+    );
+    vservo_daemon::Config::parse(&text, "in-process test").unwrap_or_else(|e| panic!("{e}\n{text}"))
+}
+
 /// sim-robot's configuration for the daemon's in-process tests: the procedural texture, a
 /// 128×128 camera without supersampling (cheap to render), link key `key`. Serve it with
 /// [`sim_robot::loopback::Loopback`].

@@ -48,8 +48,9 @@ pub mod wire;
 pub use analysis::{Rms, RunAnalysis, analyse, pose_miss};
 pub use bins::bin;
 pub use config::{
-    LOADED_MACHINE_MAX_AGE, LOADED_MACHINE_SAFETY, fault_config, hold_reference,
-    loaded_machine_control, small_sim, still_reference, still_reference_every, write_config,
+    LOADED_MACHINE_MAX_AGE, LOADED_MACHINE_SAFETY, fault_config, hold_reference, in_process_config,
+    link_key_file, loaded_machine_control, small_sim, still_reference, still_reference_every,
+    write_config,
 };
 pub use procfs::memory_kib;
 pub use sim_process::{SimRobot, UrSimRobot};

@@ -5,36 +5,23 @@
 use std::time::{Duration, Instant};
 
 use sim_robot::loopback::Loopback;
-use vservo_daemon::{Config, Daemon, Options, State};
-use vservo_testkit::{small_sim, still_reference, temp_dir};
-
-/// The link key, generated for one test, in a file only its owner can read.
-fn link_key(test: &str) -> (std::path::PathBuf, vservo_proto::Psk) {
-    let key_file = temp_dir(&format!("in-process-{test}")).join("link.key");
-    let key = vservo_proto::write_new_key_file(&key_file).unwrap();
-    (key_file, key)
-}
+use vservo_daemon::{Daemon, Options, State};
+use vservo_testkit::{in_process_config, link_key_file, small_sim, still_reference};
 
 #[test]
 fn link_reconnects_after_the_robot_drops_it_and_stop_ends_the_run() {
-    let (key_file, key) = link_key("reconnect");
+    let (key_file, key) = link_key_file("in-process-reconnect");
     let mut sim = small_sim(key);
     sim.faults.close_after_s = Some(0.8);
     let robot = Loopback::start(sim).unwrap();
-    let addr = robot.addr();
-
-    let cfg = Config::parse(
-        &format!(
-            "[reference]\nfile = \"in-memory\"\n[camera]\nsize-px = 128\n\
-             [control]\nstart = \"immediate\"\n\
-             [link]\nrobot = \"{addr}\"\nreconnect-min-ms = 50\nreconnect-max-ms = 200\n\
-             key-file = \"{}\"\n\
-             [realtime]\ncontrol-priority = 0\nvision-priority = 0\n",
-            key_file.display()
-        ),
-        "test",
-    )
-    .unwrap();
+    let cfg = in_process_config(
+        128,
+        &robot.addr().to_string(),
+        &key_file,
+        "start = \"immediate\"",
+        "reconnect-min-ms = 50\nreconnect-max-ms = 200",
+        "",
+    );
     let handle = Daemon::start(
         cfg,
         Options {
@@ -74,21 +61,16 @@ fn a_measurement_gets_its_control_tick_at_once_not_at_the_next_slot() {
     // schedule, 25 ms apart, whatever the start's phase). Woken by the vision thread, the
     // control thread takes it within its wake-up time; the bound is 5 ms.
     let period_ms = 50.0;
-    let (key_file, key) = link_key("handoff");
+    let (key_file, key) = link_key_file("in-process-handoff");
     let robot = Loopback::start(small_sim(key)).unwrap();
-    let addr = robot.addr();
-    let cfg = Config::parse(
-        &format!(
-            "[reference]\nfile = \"in-memory\"\n[camera]\nsize-px = 128\n\
-             [control]\nstart = \"immediate\"\nperiod-s = {}\n\
-             [link]\nrobot = \"{addr}\"\nkey-file = \"{}\"\n\
-             [realtime]\ncontrol-priority = 0\nvision-priority = 0\n",
-            period_ms * 1e-3,
-            key_file.display()
-        ),
-        "test",
-    )
-    .unwrap();
+    let cfg = in_process_config(
+        128,
+        &robot.addr().to_string(),
+        &key_file,
+        &format!("start = \"immediate\"\nperiod-s = {}", period_ms * 1e-3),
+        "",
+        "",
+    );
     let handle = Daemon::start(
         cfg,
         Options {

@@ -141,9 +141,7 @@ fn the_vision_step_holds_a_fixed_number_of_registrars_whatever_the_reference_len
 
 #[test]
 fn a_daemon_run_with_reference_frames_sets_no_key_late() {
-    let dir = vservo_testkit::temp_dir("prepared-frames");
-    let key_file = dir.join("link.key");
-    let key = vservo_proto::write_new_key_file(&key_file).unwrap();
+    let (key_file, key) = vservo_testkit::link_key_file("prepared-frames");
     let mut sim = vservo_testkit::small_sim(key);
     sim.camera.width = SIZE;
     sim.camera.height = SIZE;
@@ -156,17 +154,14 @@ fn a_daemon_run_with_reference_frames_sets_no_key_late() {
     let mut renderer = renderer(SIZE, 0.0);
     let image = view(&mut renderer, &KEY, SIZE);
     let frames = ReferenceFrames::new(SIZE, vec![image; reference.len()]).unwrap();
-    let cfg = Config::parse(
-        &format!(
-            "[reference]\nfile = \"in-memory\"\n[camera]\nsize-px = {SIZE}\n\
-             [control]\nstart = \"immediate\"\n\
-             [link]\nrobot = \"{addr}\"\nkey-file = \"{}\"\n\
-             [realtime]\ncontrol-priority = 0\nvision-priority = 0\n",
-            key_file.display()
-        ),
-        "test",
-    )
-    .unwrap();
+    let cfg = vservo_testkit::in_process_config(
+        SIZE,
+        &addr.to_string(),
+        &key_file,
+        "start = \"immediate\"",
+        "",
+        "",
+    );
     let handle = Daemon::start(
         cfg,
         Options {

@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 use sim_robot::loopback::Loopback;
 use vservo_control::Feature;
-use vservo_daemon::{Config, Daemon, Options, State, ctl, telemetry};
+use vservo_daemon::{Daemon, Options, State, ctl, telemetry};
 use vservo_reference::{Metadata, Reference, Sample};
-use vservo_testkit::small_sim;
+use vservo_testkit::{in_process_config, link_key_file, small_sim};
 
 /// ξx moving 8 px/s for `seconds`: every field of a Running tick changes from tick to tick.
 fn moving_reference(seconds: f64) -> Reference {
@@ -45,29 +45,21 @@ fn same(a: f64, b: f64) -> bool {
 
 #[test]
 fn every_field_of_a_status_reply_comes_from_the_tick_it_names() {
-    let dir = std::env::temp_dir().join(format!("vservo-snapshot-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    // The link key, generated for this test, in a file only its owner can read.
-    let key_file = dir.join("link.key");
-    std::fs::remove_file(&key_file).ok();
-    let key = vservo_proto::write_new_key_file(&key_file).unwrap();
+    let (key_file, key) = link_key_file("snapshot");
+    let tel = key_file.with_file_name("telemetry.csv");
     let sim = small_sim(key);
     let robot = Loopback::start(sim).unwrap();
-    let addr = robot.addr();
-    let tel = dir.join("telemetry.csv");
-    let cfg = Config::parse(
+    let cfg = in_process_config(
+        128,
+        &robot.addr().to_string(),
+        &key_file,
+        "start = \"command\"\nat-end = \"hold\"",
+        "",
         &format!(
-            "[reference]\nfile = \"in-memory\"\n[camera]\nsize-px = 128\n\
-             [control]\nstart = \"command\"\nat-end = \"hold\"\n\
-             [link]\nrobot = \"{addr}\"\nkey-file = \"{}\"\n\
-             [realtime]\ncontrol-priority = 0\nvision-priority = 0\n\
-             [telemetry]\npath = \"{}\"\nqueue-rows = 100000\n",
-            key_file.display(),
+            "[telemetry]\npath = \"{}\"\nqueue-rows = 100000\n",
             tel.display()
         ),
-        "test",
-    )
-    .unwrap();
+    );
     let handle = Daemon::start(
         cfg,
         Options {
@@ -168,5 +160,7 @@ fn every_field_of_a_status_reply_comes_from_the_tick_it_names() {
         summary.telemetry_dropped
     );
     assert!(checked >= 200 && running >= 200, "too few replies checked");
-    std::fs::remove_dir_all(&dir).ok();
+    if let Some(dir) = key_file.parent() {
+        std::fs::remove_dir_all(dir).ok();
+    }
 }
