@@ -5,8 +5,20 @@
 use std::time::{Duration, Instant};
 
 use sim_robot::loopback::Loopback;
-use vservo_daemon::{Daemon, Options, State};
+use vservo_daemon::{Daemon, DaemonHandle, Options, State};
 use vservo_testkit::{in_process_config, link_key_file, small_sim, still_reference};
+
+/// The daemon started in-process on a still 10 s reference at 128 px.
+fn start_still(cfg: vservo_daemon::Config) -> DaemonHandle {
+    Daemon::start(
+        cfg,
+        Options {
+            reference: Some(still_reference(128, 10.0)),
+            ..Options::default()
+        },
+    )
+    .unwrap()
+}
 
 #[test]
 fn link_reconnects_after_the_robot_drops_it_and_stop_ends_the_run() {
@@ -22,14 +34,7 @@ fn link_reconnects_after_the_robot_drops_it_and_stop_ends_the_run() {
         "reconnect-min-ms = 50\nreconnect-max-ms = 200",
         "",
     );
-    let handle = Daemon::start(
-        cfg,
-        Options {
-            reference: Some(still_reference(128, 10.0)),
-            ..Options::default()
-        },
-    )
-    .unwrap();
+    let handle = start_still(cfg);
     let deadline = Instant::now() + Duration::from_secs(8);
     let mut saw_running = false;
     let mut saw_down_after_running = false;
@@ -71,14 +76,7 @@ fn a_measurement_gets_its_control_tick_at_once_not_at_the_next_slot() {
         "",
         "",
     );
-    let handle = Daemon::start(
-        cfg,
-        Options {
-            reference: Some(still_reference(128, 10.0)),
-            ..Options::default()
-        },
-    )
-    .unwrap();
+    let handle = start_still(cfg);
     let deadline = Instant::now() + Duration::from_secs(10);
     while Instant::now() < deadline && handle.controller().snapshot().frames.processed < 16 {
         std::thread::sleep(Duration::from_millis(20));
