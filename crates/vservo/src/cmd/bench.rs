@@ -13,9 +13,11 @@ pub struct Args {
     #[arg(long, default_value_t = 256, value_parser = super::int_in(32usize, 4096))]
     pub size: usize,
     /// Print one JSON object {"size","fft_us","real_fft_us","poc_us","register_us",
-    /// "register_near_us"}: `fft_us` is the yardstick (complex f32 2-D FFT, natural order),
-    /// `real_fft_us` the real-input transform registration runs, `register_near_us` the
-    /// registration of the same pair from a prior a frame away (tracking, `register_near`).
+    /// "register_near_us","register_near_idle_us"}: `fft_us` is the yardstick (complex f32
+    /// 2-D FFT, natural order), `real_fft_us` the real-input transform registration runs,
+    /// `register_near_us` the registration of the same pair from a prior a frame away
+    /// (tracking, `register_near`), back to back; `register_near_idle_us` the same, each run
+    /// after a camera period (125 ms) asleep, as the daemon's vision thread runs it.
     #[arg(long)]
     pub json: bool,
 }
@@ -31,6 +33,31 @@ fn median_us(mut f: impl FnMut()) -> f64 {
     let runs = ((0.5 / once.as_secs_f64()) as usize).clamp(15, 5000);
     let mut times: Vec<f64> = (0..runs)
         .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+/// The gap before each run of [`median_after_idle_us`]: the camera period of the shipped
+/// config, the time the daemon's vision thread sleeps between two frames.
+const IDLE: Duration = Duration::from_millis(125);
+
+/// Runs of [`median_after_idle_us`] (2 s at [`IDLE`]).
+const IDLE_RUNS: usize = 16;
+
+/// Median wall time of `f` in microseconds, each run after [`IDLE`] asleep. Measured (issue
+/// 16, 2-core VM): a tracking registration after 120 ms idle takes 1.5-2x its back-to-back
+/// time, and spinning instead of sleeping, or a warm-up registration right before it, gives
+/// back only 10-25 %: what the daemon's latency figures see.
+fn median_after_idle_us(mut f: impl FnMut()) -> f64 {
+    f();
+    let mut times: Vec<f64> = (0..IDLE_RUNS)
+        .map(|_| {
+            std::thread::sleep(IDLE);
             let t = Instant::now();
             f();
             t.elapsed().as_secs_f64() * 1e6
@@ -86,6 +113,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             failed = Some(e);
         }
     });
+    let register_near_idle_us = median_after_idle_us(|| {
+        if let Err(e) = reg.register_near(std::hint::black_box(&similar), &prior) {
+            failed = Some(e);
+        }
+    });
     if let Some(e) = failed {
         return Err(e).context("registration failed on the benchmark images");
     }
@@ -97,6 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "poc_us": poc_us,
             "register_us": register_us,
             "register_near_us": register_near_us,
+            "register_near_idle_us": register_near_idle_us,
         });
         println!("{obj}");
     } else {
@@ -117,6 +150,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!(
             "  registration from a prior       {register_near_us:>9.1} us  ({:.2} FFT-times)",
             register_near_us / fft_us
+        );
+        println!(
+            "  the same, after {:.0} ms idle      {register_near_idle_us:>9.1} us  ({:.2} FFT-times)",
+            IDLE.as_secs_f64() * 1e3,
+            register_near_idle_us / fft_us
         );
     }
     Ok(())
