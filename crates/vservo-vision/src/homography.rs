@@ -222,7 +222,6 @@ pub(crate) fn refine_homography(
     scratch.occlusion.clear();
     let mut occlusion_looked = !p.occlusion;
     let (mut max_iter, mut it) = (p.max_iter, 0);
-    let mut last_step = f64::NAN;
     while it < max_iter {
         it += 1;
         let total = sample_grid(
@@ -324,9 +323,7 @@ pub(crate) fn refine_homography(
         if let Some(rad) = &mut radial {
             *rad = Radial::new(rad.k + dk, w, h);
         }
-        let converged = step < p.tol_px || next_step_below(step, last_step, p.tol_px);
-        last_step = step;
-        if converged || it == max_iter {
+        if step < p.tol_px || it == max_iter {
             // Converged (or out of steps): once, the occluded blocks from this step's
             // residuals, and up to half the steps again without them.
             if !occlusion_looked {
@@ -349,15 +346,6 @@ pub(crate) fn refine_homography(
         offset,
         iterations,
     }
-}
-
-/// Whether the step after one of `step` px, which followed one of `last` px, is predicted to
-/// move no pixel by `tol` px: the steps contract by a ratio `r = step/last` of at most 1/2, and
-/// the next is about `r·step`. The step that would only confirm the convergence is then not
-/// taken; it is a quarter of a tracking registration's fine-level time (measured: a clean pair
-/// steps 0.41, 0.17, 0.030, then 0.006 px). False for the first step (`last` NaN).
-fn next_step_below(step: f64, last: f64, tol: f64) -> bool {
-    step <= 0.5 * last && step * step < tol * last
 }
 
 /// One weighted Gauss-Newton step's solution over `scratch.samples` with the Jacobian row `jac`
@@ -703,18 +691,6 @@ pub(crate) fn similarity_of(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_step_is_skipped_only_when_contracting_steps_predict_it_below_the_tolerance() {
-        // The clean pair's steps (px): after 0.41 and 0.17, 0.030 predicts 0.005.
-        assert!(!next_step_below(0.41, f64::NAN, 0.01));
-        assert!(!next_step_below(0.17, 0.41, 0.01));
-        assert!(next_step_below(0.030, 0.17, 0.01));
-        // Contracting by more than 1/2 (0.6): the prediction is not trusted.
-        assert!(!next_step_below(0.012, 0.02, 0.01));
-        // Contracting, but the next step predicted at 0.0125 px.
-        assert!(!next_step_below(0.05, 0.2, 0.01));
-    }
 
     #[test]
     fn similarity_of_a_similarity_is_itself() {

@@ -41,9 +41,7 @@ pub struct Config {
     /// hundredth of a pixel, below the estimates' own scatter). Measured (issue 16): 0.002
     /// took 15.2 steps per realism-bank pair and 10.9 per clean pair, 0.01 takes 12.9 and 7.2,
     /// with the same accuracy on both banks (clean similarity |e_xy| 0.0070 / 0.0296 px against
-    /// 0.0070 / 0.0308). The projective level also stops when its steps contract by half or
-    /// more and predict the next below it (session 16: the bench pair's tracking registration
-    /// 1.70 → 1.52 ms, 4 → 3 projective steps; both banks as accurate).
+    /// 0.0070 / 0.0308).
     pub refine_tolerance_px: f64,
     /// The refinement uses every `refine_stride`-th key pixel in each direction (default 3:
     /// a ninth of the pixels, at both levels). Measured: stride 2 costs about 45 % more per
