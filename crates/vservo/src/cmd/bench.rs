@@ -31,15 +31,7 @@ fn median_us(mut f: impl FnMut()) -> f64 {
     f();
     let once = t0.elapsed().max(Duration::from_nanos(100));
     let runs = ((0.5 / once.as_secs_f64()) as usize).clamp(15, 5000);
-    let mut times: Vec<f64> = (0..runs)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e6
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+    timed_median_us(runs, || {}, f)
 }
 
 /// The gap before each run of [`median_after_idle_us`]: the camera period of the shipped
@@ -55,9 +47,14 @@ const IDLE_RUNS: usize = 16;
 /// back only 10-25 %: what the daemon's latency figures see.
 fn median_after_idle_us(mut f: impl FnMut()) -> f64 {
     f();
-    let mut times: Vec<f64> = (0..IDLE_RUNS)
+    timed_median_us(IDLE_RUNS, || std::thread::sleep(IDLE), f)
+}
+
+/// Median wall time of `runs` runs of `f` in microseconds, `before` untimed ahead of each.
+fn timed_median_us(runs: usize, mut before: impl FnMut(), mut f: impl FnMut()) -> f64 {
+    let mut times: Vec<f64> = (0..runs)
         .map(|_| {
-            std::thread::sleep(IDLE);
+            before();
             let t = Instant::now();
             f();
             t.elapsed().as_secs_f64() * 1e6
