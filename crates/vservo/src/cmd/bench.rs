@@ -34,20 +34,23 @@ fn median_us(mut f: impl FnMut()) -> f64 {
     timed_median_us(runs, || {}, f)
 }
 
-/// The gap before each run of [`median_after_idle_us`]: the camera period of the shipped
-/// config, the time the daemon's vision thread sleeps between two frames.
-const IDLE: Duration = Duration::from_millis(125);
+/// The gap before each run of [`median_after_idle_us`]: the daemon's default camera period
+/// (`camera.period-s`), the time its vision thread sleeps between two frames.
+fn idle() -> Duration {
+    Duration::from_secs_f64(vservo_daemon::config::CameraConfig::default().period_s)
+}
 
-/// Runs of [`median_after_idle_us`] (2 s at [`IDLE`]).
+/// Runs of [`median_after_idle_us`] (2 s at the default 125 ms).
 const IDLE_RUNS: usize = 16;
 
-/// Median wall time of `f` in microseconds, each run after [`IDLE`] asleep. Measured (issue
+/// Median wall time of `f` in microseconds, each run after [`idle`] asleep. Measured (issue
 /// 16, 2-core VM): a tracking registration after 120 ms idle takes 1.5-2x its back-to-back
 /// time, and spinning instead of sleeping, or a warm-up registration right before it, gives
 /// back only 10-25 %: what the daemon's latency figures see.
 fn median_after_idle_us(mut f: impl FnMut()) -> f64 {
     f();
-    timed_median_us(IDLE_RUNS, || std::thread::sleep(IDLE), f)
+    let gap = idle();
+    timed_median_us(IDLE_RUNS, || std::thread::sleep(gap), f)
 }
 
 /// Median wall time of `runs` runs of `f` in microseconds, `before` untimed ahead of each.
@@ -150,7 +153,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         println!(
             "  the same, after {:.0} ms idle      {register_near_idle_us:>9.1} us  ({:.2} FFT-times)",
-            IDLE.as_secs_f64() * 1e3,
+            idle().as_secs_f64() * 1e3,
             register_near_idle_us / fft_us
         );
     }
