@@ -44,3 +44,61 @@ pub fn opencv_yaml(w: usize, h: usize, f: f64, dist: [f64; 5]) -> String {
          data: [ {d} ]\n"
     )
 }
+
+/// The truth of an uncalibrated registration through the lens of `cal`: the least-squares
+/// similarity (as a feature ξ, DESIGN.md §1) of the true mapping from the current frame's
+/// centred `n x n` window into the key's, over the window's pixels (every second one) whose
+/// image lies inside the key's window, as the realism bank defines it. `ideal` is the ideal
+/// pinhole cameras' feature (current → key, centred pixels); both frames are `w x h` with the
+/// principal point at their centre, as [`opencv_yaml`] writes it.
+pub fn similarity_through_lens(
+    cal: &Calibration,
+    w: usize,
+    h: usize,
+    n: usize,
+    ideal: &vservo_vision::Feature,
+) -> vservo_vision::Feature {
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let half = (n as f64 - 1.0) / 2.0;
+    let (s, c) = (-ideal.theta()).sin_cos();
+    let k = ideal.inv_kappa();
+    let (tx, ty) = (ideal.xi_x(), ideal.xi_y());
+    // Normal equations of q = t + a·p, a = (ar, ai) complex: unknowns (tx, ty, ar, ai).
+    let mut ata = [[0.0f64; 4]; 4];
+    let mut atb = [0.0f64; 4];
+    for r in (0..n).step_by(2) {
+        for col in (0..n).step_by(2) {
+            let (pu, pv) = (col as f64 - half, r as f64 - half);
+            // The ideal point the distorted pixel shows (fixed point, as `through_lens`).
+            let (target_u, target_v) = (pu + cx, pv + cy);
+            let (mut u, mut v) = (target_u, target_v);
+            for _ in 0..30 {
+                let (du, dv) = cal.distort(u, v);
+                u -= du - target_u;
+                v -= dv - target_v;
+            }
+            let (iu, iv) = (u - cx, v - cy);
+            let (qu, qv) = (tx + k * (c * iu - s * iv), ty + k * (s * iu + c * iv));
+            let (du, dv) = cal.distort(qu + cx, qv + cy);
+            let (qx, qy) = (du - cx, dv - cy);
+            if qx.abs() > half || qy.abs() > half {
+                continue;
+            }
+            for (row, b) in [([1.0, 0.0, pu, -pv], qx), ([0.0, 1.0, pv, pu], qy)] {
+                for i in 0..4 {
+                    atb[i] += row[i] * b;
+                    for j in 0..4 {
+                        ata[i][j] += row[i] * row[j];
+                    }
+                }
+            }
+        }
+    }
+    let m = nalgebra::Matrix4::from_fn(|i, j| ata[i][j]);
+    let x = m
+        .lu()
+        .solve(&nalgebra::Vector4::from_column_slice(&atb))
+        .expect("the window overlaps the key's");
+    let a = (x[2].hypot(x[3]), x[3].atan2(x[2]));
+    vservo_vision::Feature::new(x[0], x[1], a.0, -a.1)
+}

@@ -14,7 +14,7 @@ use vservo_daemon::camera::Frame;
 use vservo_daemon::error::{ConfigError, DaemonError};
 use vservo_daemon::vision::{ReferenceFrames, VisionInputs, VisionStep};
 use vservo_testkit::lens::{opencv_yaml, through_lens};
-use vservo_vision::Calibration;
+use vservo_vision::{Calibration, Lens};
 
 mod common;
 use common::{F_PX, KEY, pose, reference, renderer, view, wire};
@@ -263,5 +263,42 @@ fn the_vision_step_estimates_the_mount_tilt_of_its_frames() {
         } else {
             assert!(t < cfg.vision.max_tilt_deg, "{group}: {t}");
         }
+    }
+}
+
+/// Issue 16: the registrars take the lens that the teaching video's extraction fixed (the
+/// reference's `lens_k`, the same camera), none with `camera.calibration` (its frames are
+/// undistorted), and estimate it in every registration when the reference has none; a
+/// `lens_k` beyond the registration's reach is a start-up error naming the file and the key.
+#[test]
+fn the_references_lens_is_applied_unless_the_calibration_undistorts_the_frames() {
+    let dir = vservo_testkit::temp_dir("lens");
+    let cal_path = write(&dir, "camera.yaml", &yaml());
+    let with_lens = |k: Option<f64>| {
+        let r = reference(4, SIZE);
+        let mut meta = r.metadata().clone();
+        meta.lens_k = k;
+        Arc::new(vservo_reference::Reference::new(meta, r.samples().to_vec()).unwrap())
+    };
+    let step = |extra: &str, k: Option<f64>| {
+        let cfg = config(extra);
+        let inputs = VisionInputs::load(&cfg).unwrap();
+        VisionStep::with_inputs(&cfg, with_lens(k), None, inputs)
+    };
+    let calibrated = format!("calibration = {cal_path:?}\n");
+    assert_eq!(step("", Some(0.03)).unwrap().lens(), Lens::Known(0.03));
+    assert_eq!(step("", None).unwrap().lens(), Lens::PerRegistration);
+    assert_eq!(
+        step(&calibrated, Some(0.03)).unwrap().lens(),
+        Lens::Known(0.0)
+    );
+    for bad in [0.5, -0.3] {
+        let e = step("", Some(bad)).unwrap_err();
+        assert!(
+            matches!(&e, DaemonError::Config(ConfigError::BadFile { key, .. }) if key == "reference.file"),
+            "{e}"
+        );
+        let msg = e.to_string();
+        assert!(msg.contains("lens_k") && msg.contains("r.csv"), "{msg}");
     }
 }

@@ -1,7 +1,7 @@
 //! The extraction itself: key frame, relay images and composition (paper §3.2, §3.3).
 
 use vservo_control::{Feature, unwrap_near};
-use vservo_vision::{ImageView, Registrar, Registration, Undistorter};
+use vservo_vision::{ImageView, Lens, Registrar, Registration, Undistorter};
 
 use crate::ReferenceError;
 use crate::file::{Metadata, Reference, Sample};
@@ -78,7 +78,22 @@ pub struct ExtractConfig {
     /// place of `index · period_s` when the video has them (default true): a phone's variable
     /// frame rate keeps its real times.
     pub use_frame_times: bool,
+    /// The camera's lens (beyond the paper; with `registration.radial_distortion`): its
+    /// coefficient k is estimated with each of the first `lens_frames` confident
+    /// registrations whose motion shows it (`vservo_vision::Registration::observed_lens_k`),
+    /// then fixed at their median for the rest of the video
+    /// (`vservo_vision::Registrar::set_lens_k`); 0 estimates it in every registration. With a
+    /// calibration the frames are undistorted, and k is 0 from the start. Default
+    /// [`DEFAULT_LENS_FRAMES`].
+    ///
+    /// Why: a lens is the camera's, not a pair of frames'. Estimated with every homography, k
+    /// and the projective terms trade off along a weakly determined direction and the fine
+    /// level takes twice the steps (the bank's spiral, issue 16).
+    pub lens_frames: usize,
 }
+
+/// Default [`ExtractConfig::lens_frames`].
+pub const DEFAULT_LENS_FRAMES: usize = 8;
 
 impl ExtractConfig {
     /// The defaults for N x N registration.
@@ -99,6 +114,7 @@ impl ExtractConfig {
             registration: vservo_vision::Config::new(size, size),
             calibration: None,
             use_frame_times: true,
+            lens_frames: DEFAULT_LENS_FRAMES,
         }
     }
 
@@ -192,6 +208,12 @@ pub struct Extraction {
     pub mount_tilt_deg: Option<f64>,
     /// Registrations the tilt's median is taken over.
     pub tilt_estimates: usize,
+    /// The lens coefficient k fixed for the video ([`ExtractConfig::lens_frames`]; 0 with a
+    /// calibration); `None` when it was estimated with every registration (too few
+    /// registrations showed it, or `lens_frames` 0, or no lens term).
+    pub lens_k: Option<f64>,
+    /// Registrations the lens's median was taken over (0 with a calibration).
+    pub lens_estimates: usize,
 }
 
 /// Streaming extractor: feed frames in order with [`Extractor::push`], then
@@ -225,6 +247,9 @@ pub struct Extractor {
     undistort: Option<Undistorter>,
     /// The mount tilt estimated from each confident registration that shows one, degrees.
     tilts: Vec<f64>,
+    /// The lens's k from each confident registration that shows it, until
+    /// [`ExtractConfig::lens_frames`] of them fix it.
+    lenses: Vec<f64>,
 }
 
 impl std::fmt::Debug for Extractor {
@@ -248,11 +273,17 @@ impl Extractor {
         let mut rc = cfg.registration.clone();
         rc.width = cfg.size;
         rc.height = cfg.size;
-        let reg = Registrar::new(rc).map_err(|source| ReferenceError::Vision {
+        let vision = |source| ReferenceError::Vision {
             path: Default::default(),
             index: 0,
             source,
-        })?;
+        };
+        let mut reg = Registrar::new(rc).map_err(vision)?;
+        if cfg.calibration.is_some() {
+            // Undistorted frames: no lens left to estimate.
+            reg.set_lens(Lens::Known(0.0)).map_err(vision)?;
+        }
+        let lenses = Vec::with_capacity(cfg.lens_frames);
         let n = cfg.size * cfg.size;
         Ok(Self {
             cfg,
@@ -275,6 +306,7 @@ impl Extractor {
             frame_size: None,
             undistort: None,
             tilts: Vec::new(),
+            lenses,
         })
     }
 
@@ -435,6 +467,19 @@ impl Extractor {
             if let Some(t) = self.focal_px().and_then(|f| used.mount_tilt_deg(n, n, f)) {
                 self.tilts.push(t);
             }
+            if !matches!(self.reg.lens(), Lens::Known(_))
+                && self.lenses.len() < self.cfg.lens_frames
+                && let Some(k) = used.observed_lens_k(n, n)
+            {
+                // Carried to the next registration, then fixed at the median.
+                self.lenses.push(k);
+                let lens = if self.lenses.len() == self.cfg.lens_frames {
+                    Lens::Known(median(&mut self.lenses))
+                } else {
+                    Lens::EstimateFrom(k)
+                };
+                self.reg.set_lens(lens).map_err(vision)?;
+            }
         }
         self.record(xi, peak, confidence, self.anchor, false);
         Ok(xi)
@@ -592,20 +637,19 @@ impl Extractor {
             .push(("min_overlap".into(), self.cfg.min_overlap.to_string()));
         meta.extra
             .push(("max_jump_px".into(), self.cfg.max_jump_px.to_string()));
+        let lens_k = match self.reg.lens() {
+            Lens::Known(k) => Some(k),
+            _ => None,
+        };
+        // The uncalibrated lens, for tracking with the same camera (a calibration describes
+        // the lens itself).
+        meta.lens_k = lens_k.filter(|_| self.cfg.calibration.is_none());
         let relay_list: Vec<String> = self.relays.iter().map(|r| r.relay.to_string()).collect();
         meta.extra
             .push(("relay_frames".into(), relay_list.join(",")));
         let reference = Reference::new(meta, samples)?;
         let tilt_estimates = self.tilts.len();
-        let mount_tilt_deg = (tilt_estimates > 0).then(|| {
-            self.tilts.sort_by(f64::total_cmp);
-            let k = tilt_estimates / 2;
-            if tilt_estimates % 2 == 1 {
-                self.tilts[k]
-            } else {
-                0.5 * (self.tilts[k - 1] + self.tilts[k])
-            }
-        });
+        let mount_tilt_deg = (tilt_estimates > 0).then(|| median(&mut self.tilts));
         Ok(Extraction {
             reference,
             raw_dxi: raw,
@@ -614,7 +658,24 @@ impl Extractor {
             warm_starts: self.warm_starts,
             mount_tilt_deg,
             tilt_estimates,
+            lens_k,
+            lens_estimates: if lens_k.is_some() {
+                self.lenses.len()
+            } else {
+                0
+            },
         })
+    }
+}
+
+/// The median of a non-empty slice (sorts it).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let k = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[k]
+    } else {
+        0.5 * (v[k - 1] + v[k])
     }
 }
 

@@ -18,7 +18,8 @@
 //! ([`LEGACY_HEADER`]) are read too, with no confidence. Numbers
 //! are written in Rust's shortest round-trip form, so `save` then `load` gives back the same
 //! bits. Metadata keys: `format` (`vservo-reference 1`), `width`, `height` (registration size,
-//! px), `focal_px` (optional), `filter` (see [`Filter`]), `period_s`, `source` (optional),
+//! px), `focal_px` (optional), `lens_k` (optional: the uncalibrated lens's radial coefficient
+//! that the extraction fixed, `vservo_vision::Lens::Known`), `filter` (see [`Filter`]), `period_s`, `source` (optional),
 //! `interpolated` (comma-separated frame indices filled in by `--skip-bad`, optional). Unknown
 //! metadata keys are kept in [`Metadata::extra`].
 //!
@@ -74,6 +75,11 @@ pub struct Metadata {
     pub height: usize,
     /// Camera focal length in pixels, when known.
     pub focal_px: Option<f64>,
+    /// The uncalibrated camera's radial lens coefficient k that the extraction fixed
+    /// (`crate::Extraction::lens_k`, the model of `vservo_vision::Config::radial_distortion`),
+    /// for tracking with the same camera; `None` when it was not fixed or the frames were
+    /// undistorted with a calibration.
+    pub lens_k: Option<f64>,
     /// The derivative filter that produced `dxi`.
     pub filter: Filter,
     /// Frame period in seconds.
@@ -93,6 +99,7 @@ impl Metadata {
             width,
             height,
             focal_px: None,
+            lens_k: None,
             filter: Filter::paper(),
             period_s,
             source: None,
@@ -286,6 +293,9 @@ impl Reference {
         if let Some(f) = m.focal_px {
             let _ = writeln!(s, "# focal_px: {f}");
         }
+        if let Some(k) = m.lens_k {
+            let _ = writeln!(s, "# lens_k: {k}");
+        }
         let _ = writeln!(s, "# filter: {}", m.filter);
         let _ = writeln!(s, "# period_s: {}", m.period_s);
         if let Some(src) = &m.source {
@@ -368,6 +378,7 @@ impl Reference {
         let mut width = None;
         let mut height = None;
         let mut focal_px = None;
+        let mut lens_k = None;
         let mut filter = None;
         let mut period_s = None;
         let mut source = None;
@@ -410,6 +421,7 @@ impl Reference {
                     "width" => width = Some(int("width")?),
                     "height" => height = Some(int("height")?),
                     "focal_px" => focal_px = Some(num("focal_px")?),
+                    "lens_k" => lens_k = Some(num("lens_k")?),
                     "period_s" => period_s = Some(num("period_s")?),
                     "filter" => {
                         filter = Some(
@@ -537,6 +549,7 @@ impl Reference {
             width: width.ok_or_else(|| missing("width"))?,
             height: height.ok_or_else(|| missing("height"))?,
             focal_px,
+            lens_k,
             filter: filter.ok_or_else(|| missing("filter"))?,
             period_s: period_s.ok_or_else(|| missing("period_s"))?,
             source,
@@ -620,6 +633,7 @@ mod tests {
             .collect();
         let mut meta = Metadata::new(256, 256, 0.125);
         meta.focal_px = Some(300.0);
+        meta.lens_k = Some(0.01 / 3.0);
         meta.source = Some("videos/spiral".into());
         meta.filter = Filter::SavitzkyGolay {
             points: 11,

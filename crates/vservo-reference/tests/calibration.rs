@@ -6,9 +6,9 @@
 use sim_robot::render::{Camera, Renderer, Texture};
 use vservo_control::{Pose, geometry};
 use vservo_reference::{ExtractConfig, Extractor, ReferenceError};
-use vservo_testkit::lens::{opencv_yaml, through_lens};
+use vservo_testkit::lens::{opencv_yaml, similarity_through_lens, through_lens};
 use vservo_testkit::{F_PX, KEY, wire_pose};
-use vservo_vision::{Calibration, ImageView};
+use vservo_vision::{Calibration, Feature, ImageView};
 
 const SIZE: usize = 128;
 const W: usize = 176;
@@ -27,6 +27,21 @@ fn extract(
 ) -> Result<(f64, f64, Option<f64>), ReferenceError> {
     let mut cfg = ExtractConfig::new(SIZE);
     cfg.calibration = cal;
+    extract_with(frames, cfg, |i| geometry::feature(&KEY, &pose(i), F_PX))
+        .map(|(xy, scale, focal, _)| (xy, scale, focal))
+}
+
+/// An extraction's lens: the k fixed, the registrations it is the median of, the k stored.
+type LensOutcome = (Option<f64>, usize, Option<f64>);
+
+/// Worst |e_xy| (px) and |e_scale| (%) over the frames against `truth` (frame index → ξ), the
+/// focal length stored and the extraction's (lens k, registrations it is the median of, the k
+/// stored in the reference's metadata).
+fn extract_with(
+    frames: &[Vec<u8>],
+    cfg: ExtractConfig,
+    truth: impl Fn(usize) -> Feature,
+) -> Result<(f64, f64, Option<f64>, LensOutcome), ReferenceError> {
     let mut ex = Extractor::new(cfg)?;
     for f in frames {
         ex.push(&ImageView::new(W, H, f).unwrap())?;
@@ -34,13 +49,22 @@ fn extract(
     let out = ex.finish(None)?;
     let mut worst = (0.0f64, 0.0f64);
     for (i, s) in out.reference.samples().iter().enumerate() {
-        let truth = geometry::feature(&KEY, &pose(i), F_PX);
+        let truth = truth(i);
         worst.0 = worst.0.max((s.xi.xi_xy() - truth.xi_xy()).norm());
         worst.1 = worst
             .1
             .max(100.0 * (s.xi.inv_kappa() / truth.inv_kappa() - 1.0).abs());
     }
-    Ok((worst.0, worst.1, out.reference.metadata().focal_px))
+    Ok((
+        worst.0,
+        worst.1,
+        out.reference.metadata().focal_px,
+        (
+            out.lens_k,
+            out.lens_estimates,
+            out.reference.metadata().lens_k,
+        ),
+    ))
 }
 
 #[test]
@@ -90,6 +114,86 @@ fn a_video_through_a_calibrated_lens_extracts_the_ideal_cameras_reference() {
 
 /// Frame times pushed by hand must increase: a repeated or backward time (a broken video's
 /// timestamps) is an error naming the frame, not a reference with a zero interval.
+/// Issue 16: without a calibration, the lens's k is estimated with the first
+/// `ExtractConfig::lens_frames` registrations that show it and then fixed for the video. Through
+/// a plumb-bob lens (k1 = −0.3, k2 = 0.09), the fixed k is the lens's (the registrar's model
+/// `p·(1 + k·|p|²/R²)` is OpenCV's undistortion to first order, k ≈ −k1·(R/f)² = 0.0137 for the
+/// 128² window), and the reference is as accurate as with k estimated in every registration,
+/// and more than without the lens term. With a calibration, k is 0 from the start.
+#[test]
+fn an_uncalibrated_lens_is_fixed_after_the_first_frames_at_the_lenss_k() {
+    let dist = [-1.0, 0.0, 0.0, 0.0, 0.0];
+    let cal = Calibration::from_yaml(&opencv_yaml(W, H, F_PX, dist)).unwrap();
+    let camera = Camera {
+        width: W,
+        height: H,
+        focal_px: F_PX,
+        supersample: 2,
+        noise_sigma: 1.0,
+    };
+    let mut renderer = Renderer::new(camera, Texture::procedural(11), 3);
+    // Twice `pose`'s pace: the motion shows the lens from about frame 10 on.
+    let pose = |i: usize| pose(2 * i);
+    const FRAMES: usize = 32;
+    let frames: Vec<Vec<u8>> = (0..FRAMES)
+        .map(|i| {
+            let mut img = vec![0u8; W * H];
+            renderer.render(&wire_pose(&pose(i)), &mut img);
+            through_lens(&img, W, H, &cal)
+        })
+        .collect();
+    // The truth of an uncalibrated camera: the similarity of the mapping through the lens.
+    let truth: Vec<Feature> = (0..frames.len())
+        .map(|i| {
+            similarity_through_lens(&cal, W, H, SIZE, &geometry::feature(&KEY, &pose(i), F_PX))
+        })
+        .collect();
+    let run = |lens_frames: usize, radial: bool| {
+        let mut cfg = ExtractConfig::new(SIZE);
+        cfg.lens_frames = lens_frames;
+        cfg.registration.radial_distortion = radial;
+        extract_with(&frames, cfg, |i| truth[i]).unwrap()
+    };
+    let (xy, scale, _, (k, estimates, stored)) = run(8, true);
+    let (every_xy, every_scale, _, every_lens) = run(0, true);
+    let (plain_xy, plain_scale, _, _) = run(8, false);
+    let expected = -dist[0] * (SIZE as f64 / 2.0 / F_PX).powi(2);
+    println!(
+        "lens fixed at k = {k:?} (median of {estimates}; expected ≈ {expected:.4}): worst \
+         {xy:.3} px, {scale:.3} %; k in every registration {every_xy:.3} px, {every_scale:.3} %; \
+         no lens term {plain_xy:.3} px, {plain_scale:.3} %"
+    );
+    let k = k.expect("the lens is fixed after the first frames");
+    assert_eq!(
+        (estimates, stored),
+        (8, Some(k)),
+        "fixed and stored for the daemon"
+    );
+    assert!(
+        (k - expected).abs() < 0.25 * expected,
+        "fixed k {k:.5}, the lens's ≈ {expected:.5}"
+    );
+    assert_eq!(every_lens, (None, 0, None));
+    assert!(
+        xy <= 1.2 * every_xy + 0.01 && scale <= 1.2 * every_scale + 0.01,
+        "fixed lens {xy:.3} px, {scale:.3} % against {every_xy:.3} px, {every_scale:.3} %"
+    );
+    assert!(
+        xy + scale < 0.5 * (plain_xy + plain_scale),
+        "the lens term should matter: {xy:.3} px, {scale:.3} % against {plain_xy:.3} px, \
+         {plain_scale:.3} % without it"
+    );
+
+    let mut calibrated = ExtractConfig::new(SIZE);
+    calibrated.calibration = Some(cal);
+    let (.., lens) = extract_with(&frames, calibrated, |i| truth[i]).unwrap();
+    assert_eq!(
+        lens,
+        (Some(0.0), 0, None),
+        "undistorted frames have no lens left, and the calibration is the lens's record"
+    );
+}
+
 #[test]
 fn frame_times_that_do_not_increase_are_an_error_naming_the_frame() {
     let mut renderer = Renderer::new(

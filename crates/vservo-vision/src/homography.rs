@@ -90,7 +90,7 @@ pub(crate) struct Radial {
 /// (|p|² = 2R²): `1 + 3k·2 > 0`, k > −1/6; 0.12 keeps a margin and moves a corner by a quarter
 /// of its radius, beyond a lens that the 4-DOF control could use uncalibrated (the realism
 /// bank's reach ±0.08).
-const MAX_RADIAL_K: f64 = 0.12;
+pub(crate) const MAX_RADIAL_K: f64 = 0.12;
 
 impl Radial {
     pub(crate) fn new(k: f64, w: usize, h: usize) -> Self {
@@ -204,7 +204,7 @@ pub(crate) fn refine_homography(
     cur: &[f32],
     cur_usable: Option<&[bool]>,
     start: Homography,
-    radial: Option<f64>,
+    lens: LensTerm,
     gain0: f64,
     offset0: f64,
     p: Params,
@@ -216,7 +216,11 @@ pub(crate) fn refine_homography(
     let l = radius as f32;
     let inv_l = 1.0 / l;
     let mut hm = start;
-    let mut radial = radial.map(|k| Radial::new(k, w, h));
+    let (mut radial, estimate_k) = match lens {
+        LensTerm::None => (None, false),
+        LensTerm::Estimate(k) => (Some(Radial::new(k, w, h)), true),
+        LensTerm::Fixed(k) => (Some(Radial::new(k, w, h)), false),
+    };
     let (mut gain, mut offset) = (gain0, offset0);
     let mut iterations = 0;
     scratch.occlusion.clear();
@@ -262,7 +266,7 @@ pub(crate) fn refine_homography(
                 proj * v * inv_l,
             ]
         };
-        let (d, dk, moments) = match radial {
+        let (d, dk, moments) = match radial.filter(|_| estimate_k) {
             None => {
                 let gm = &scratch.grid;
                 let (d, m) = normal_step::<8>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
@@ -346,6 +350,15 @@ pub(crate) fn refine_homography(
         offset,
         iterations,
     }
+}
+
+/// The radial lens term of [`refine_homography`]: none, one coefficient k estimated with the
+/// homography from a start, or a known k applied to both views and not estimated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum LensTerm {
+    None,
+    Estimate(f64),
+    Fixed(f64),
 }
 
 /// One weighted Gauss-Newton step's solution over `scratch.samples` with the Jacobian row `jac`

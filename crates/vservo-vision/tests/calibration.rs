@@ -5,7 +5,7 @@ mod util;
 
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use util::{Texture, angle_diff};
-use vservo_vision::{Calibration, Config, ImageView, Registrar, Undistorter};
+use vservo_vision::{Calibration, Config, ImageView, Lens, Registrar, Undistorter};
 
 const N: usize = 256;
 
@@ -186,6 +186,17 @@ fn an_uncalibrated_radial_lens_is_estimated_with_the_homography() {
     let mut homography_only = Config::new(N, N);
     homography_only.radial_distortion = false;
     let mut plain = Registrar::new(homography_only).expect("plan");
+    // The same lens known (`Registrar::set_lens`): applied to both views, not estimated.
+    let mut known = Registrar::new(Config::new(N, N)).expect("plan");
+    let mut with_known = Vec::new();
+    let (mut known_steps, mut estimated_steps) = (0, 0);
+    for bad in [f64::NAN, 0.5, -0.2] {
+        let e = known
+            .set_lens(Lens::Known(bad))
+            .expect_err("beyond the reach");
+        assert!(e.to_string().contains("lens k"), "{e}");
+        assert_eq!(known.lens(), Lens::PerRegistration, "the setting is kept");
+    }
     for (i, &(k, xi, inv_kappa, theta)) in cases.iter().enumerate() {
         let tex = Texture::new(60 + i as u64);
         let (c, s) = (theta.cos(), theta.sin());
@@ -243,12 +254,25 @@ fn an_uncalibrated_radial_lens_is_estimated_with_the_homography() {
         );
         let truth_ik = a.0.hypot(a.1);
         let truth_theta = -a.1.atan2(a.0);
-        for (reg, out) in [(&mut estimated, &mut with_lens), (&mut plain, &mut without)] {
+        known.set_lens(Lens::Known(k)).expect("a lens within reach");
+        for (reg, out) in [
+            (&mut estimated, &mut with_lens),
+            (&mut plain, &mut without),
+            (&mut known, &mut with_known),
+        ] {
             reg.set_key(&ImageView::new(N, N, &key).expect("view"))
                 .expect("key");
             let r = reg
                 .register(&ImageView::new(N, N, &cur).expect("view"))
                 .expect("register");
+            if reg.lens() == Lens::Known(k) {
+                assert_eq!(r.lens_k, Some(k), "a known lens is applied, not estimated");
+                known_steps += r.refine_iterations;
+            } else if reg.config().radial_distortion {
+                let est = r.lens_k.expect("the lens estimated");
+                assert!((est - k).abs() < 0.1 * k.abs(), "k {est} against {k}");
+                estimated_steps += r.refine_iterations;
+            }
             let e_xy = (r.feature.xi_x() - truth_xi.0).hypot(r.feature.xi_y() - truth_xi.1);
             let e_s = 100.0 * (r.feature.inv_kappa() / truth_ik - 1.0);
             let e_t = angle_diff(r.feature.theta(), truth_theta).to_degrees();
@@ -260,10 +284,15 @@ fn an_uncalibrated_radial_lens_is_estimated_with_the_homography() {
             (m.0.max(e.0), m.1.max(e.1.abs()), m.2.max(e.2.abs()))
         })
     };
-    let (a, b) = (worst(&with_lens), worst(&without));
+    let (a, b, c) = (worst(&with_lens), worst(&without), worst(&with_known));
     println!(
         "radial lens estimated: worst |e_xy| {:.4} px, |e_scale| {:.4} %, |e_theta| {:.4} deg",
         a.0, a.1, a.2
+    );
+    println!(
+        "radial lens known:     worst |e_xy| {:.4} px, |e_scale| {:.4} %, |e_theta| {:.4} deg; \
+         refinement steps {known_steps} against {estimated_steps} estimating it",
+        c.0, c.1, c.2
     );
     println!(
         "homography only:       worst |e_xy| {:.4} px, |e_scale| {:.4} %, |e_theta| {:.4} deg",
@@ -274,6 +303,10 @@ fn an_uncalibrated_radial_lens_is_estimated_with_the_homography() {
     assert!(
         a.0 < 0.1 && a.1 < 0.12 && a.2 < 0.05,
         "with the radial term: {a:?}"
+    );
+    assert!(
+        c.0 < 0.1 && c.1 < 0.12 && c.2 < 0.05,
+        "with the lens known: {c:?}"
     );
     assert!(
         b.0 > 2.0 * a.0.max(0.02),

@@ -63,7 +63,8 @@ use crossbeam_channel::{Receiver, Sender};
 use vservo_control::{Feature, unwrap_near};
 use vservo_reference::Reference;
 use vservo_vision::{
-    CONFIDENCE_THRESHOLD, Config as RegConfig, ImageView, Registrar, Registration, Undistorter,
+    CONFIDENCE_THRESHOLD, Config as RegConfig, ImageView, Lens, Registrar, Registration,
+    Undistorter,
 };
 
 use crate::camera::Frame;
@@ -240,8 +241,21 @@ impl VisionStep {
         let n = cfg.camera.size_px;
         let mut rc = RegConfig::new(n, n);
         rc.refine_iterations = cfg.vision.refine_iterations;
+        // The lens (issue 16): frames undistorted with the calibration have none left; an
+        // uncalibrated camera takes the k that its teaching video's extraction fixed (the same
+        // camera), or estimates it in every registration when the reference has none.
+        let lens = match (&inputs.undistort, reference.metadata().lens_k) {
+            (Some(_), _) => Lens::Known(0.0),
+            (None, Some(k)) => Lens::Known(k),
+            (None, None) => Lens::PerRegistration,
+        };
         let plan = || -> Result<Registrar, DaemonError> {
             let mut r = Registrar::new(rc.clone())?;
+            r.set_lens(lens).map_err(|e| ConfigError::BadFile {
+                key: "reference.file".into(),
+                path: cfg.reference.file.display().to_string(),
+                message: format!("lens_k: {e}"),
+            })?;
             if let (Some(mask), Some(path)) = (&inputs.mask, &cfg.vision.mask) {
                 r.set_mask(Some(&ImageView::new(n, n, mask)?))
                     .map_err(|e| ConfigError::BadFile {
@@ -603,6 +617,14 @@ impl VisionStep {
     /// [`PREPARED_FRAMES`]).
     pub fn prepared_indices(&self) -> impl Iterator<Item = usize> + '_ {
         self.pool.ready.iter().map(|p| p.index)
+    }
+
+    /// What the registrars take of the camera's lens: none left with `camera.calibration`
+    /// (the frames are undistorted), else the reference's `lens_k` (the uncalibrated lens that
+    /// the teaching video's extraction fixed), else k estimated in every registration.
+    #[must_use]
+    pub fn lens(&self) -> Lens {
+        self.key.lens()
     }
 
     /// Registrars this step owns: the key frame's, the one in use, and the spares (prepared,

@@ -6,8 +6,10 @@ use std::f64::consts::PI;
 use rustfft::num_complex::Complex64;
 use vservo_geometry::Feature;
 
-use super::{Registrar, Registration, Robustness, WarpedWindow, finite_or, preferred, wrap_pi};
-use crate::homography::{from_warp, refine_homography, similarity_of};
+use super::{
+    Lens, Registrar, Registration, Robustness, WarpedWindow, finite_or, preferred, wrap_pi,
+};
+use crate::homography::{LensTerm, from_warp, refine_homography, similarity_of};
 use crate::poc::{Peak, Second};
 use crate::refine::{self, Params, Quality, Robust, Warp, quality, refine};
 
@@ -133,6 +135,7 @@ impl Registrar {
         let frame_mask = (self.has_mask || static_found).then_some(&self.frame_usable[..]);
         let mut fine = start;
         let mut homography = None;
+        let mut lens_k = None;
         if self.cfg.refine_iterations == 0 {
             fine = coarse;
         } else if self.cfg.projective {
@@ -141,7 +144,13 @@ impl Registrar {
                 &self.cur_r,
                 frame_mask,
                 from_warp(start),
-                self.cfg.radial_distortion.then_some(0.0),
+                match self.lens {
+                    Lens::Known(0.0) => LensTerm::None,
+                    Lens::Known(k) => LensTerm::Fixed(k),
+                    Lens::EstimateFrom(k) => LensTerm::Estimate(k),
+                    Lens::PerRegistration if self.cfg.radial_distortion => LensTerm::Estimate(0.0),
+                    Lens::PerRegistration => LensTerm::None,
+                },
                 gain,
                 offset,
                 fine_params,
@@ -150,6 +159,7 @@ impl Registrar {
             if let Some(sim) = similarity_of(&rh.h, rh.radial, w, h) {
                 fine = sim;
                 homography = Some(rh.h);
+                lens_k = rh.radial.map(|r| r.k);
                 (gain, offset) = (rh.gain, rh.offset);
                 iterations += rh.iterations;
             }
@@ -173,10 +183,10 @@ impl Registrar {
         let moved = (fine.b - coarse.b).norm() * radius + (fine.c - coarse.c).norm();
         // A refinement that wanders off by more than the POC's own uncertainty has locked onto
         // something else; keep the POC answer.
-        let (warp, homography) = if moved < self.cfg.refine_max_move_px {
-            (fine, homography)
+        let (warp, homography, lens_k) = if moved < self.cfg.refine_max_move_px {
+            (fine, homography, lens_k)
         } else {
-            (coarse, None)
+            (coarse, None, None)
         };
         let q: Quality = quality(
             &self.levels[0],
@@ -211,6 +221,7 @@ impl Registrar {
             overlap: q.overlap,
             from_prior: false,
             homography,
+            lens_k,
         }
     }
 

@@ -103,6 +103,11 @@ pub struct Registration {
     /// row-major in centred pixels with `h[8] = 1`, between the ideal points of the radial
     /// lens term; `None` without it or when its refinement was rejected.
     pub homography: Option<[f64; 9]>,
+    /// The radial lens coefficient k between the views' ideal points
+    /// ([`Config::radial_distortion`]): the refinement's estimate, or the k known from
+    /// [`Registrar::set_lens`]. `None` without the lens term (a known k of 0 included) or
+    /// without a homography.
+    pub lens_k: Option<f64>,
 }
 
 /// Least motion between two views, in px of the 9x9 grid per degree of tilt, for
@@ -110,7 +115,78 @@ pub struct Registration {
 /// of a pixel then gives the tilt to about a tenth of a degree.
 pub const MIN_TILT_SENSITIVITY_PX_PER_DEG: f64 = 0.25;
 
+/// What the projective refinement takes of the camera's lens, the radial model of
+/// [`Config::radial_distortion`] ([`Registrar::set_lens`]).
+///
+/// A lens belongs to the camera, not to a pair of views. Estimated from 0 with every
+/// homography, k and the projective terms trade off along a weakly determined direction: the
+/// fine level takes about twice the steps (the bank's spiral), and a registration of a small
+/// motion leaves k short of the lens's (it barely shows in the mapping). Over a video, k is
+/// better carried from frame to frame ([`Lens::EstimateFrom`]) and then fixed
+/// ([`Lens::Known`]), as the extraction does.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Lens {
+    /// As [`Config::radial_distortion`] says: k estimated in each registration from 0, or no
+    /// lens term (the default).
+    #[default]
+    PerRegistration,
+    /// k estimated in each registration from this value (a running estimate), with
+    /// [`Config::projective`].
+    EstimateFrom(f64),
+    /// k known (estimated once per camera, or 0 for frames undistorted with a
+    /// [`crate::Calibration`]): applied to both views and not estimated, with
+    /// [`Config::projective`]; 0 leaves the lens term out.
+    Known(f64),
+}
+
+/// Least motion between two views, in px at the view's corners per 0.01 of the lens
+/// coefficient k, for [`Registration::observed_lens_k`] to report k: with no motion, or a
+/// rotation about the centre, every k gives the same mapping (the lens is symmetric), so the
+/// estimate says nothing about the lens.
+pub const MIN_LENS_SENSITIVITY_PX: f64 = 1.0;
+
 impl Registration {
+    /// The lens coefficient k ([`Registration::lens_k`]) when the motion between the
+    /// `width x height` views shows it ([`MIN_LENS_SENSITIVITY_PX`]), for an estimate of the
+    /// camera's lens over many registrations (the extraction's).
+    ///
+    /// The sensitivity is that of the mapping `q = U⁻¹(ξ + a·U(p))` to k to first order,
+    /// `|a·p·|p|² − q·|q|²| / R²` (a = (1/κ)·e^(−iθ), R half the shorter side), largest over
+    /// the view's corners and the middles of its sides: a translation t gives about 6·|t| px
+    /// per unit k at a corner, a scale s about 2.8·R·|s − s³|.
+    #[must_use]
+    pub fn observed_lens_k(&self, width: usize, height: usize) -> Option<f64> {
+        let k = self.lens_k?;
+        (self.lens_sensitivity_px(width, height) >= MIN_LENS_SENSITIVITY_PX).then_some(k)
+    }
+
+    /// How much this registration's motion shows the lens: px at the `width x height` view's
+    /// corners (or the middles of its sides) per 0.01 of k ([`Registration::observed_lens_k`]).
+    #[must_use]
+    pub fn lens_sensitivity_px(&self, width: usize, height: usize) -> f64 {
+        let f = &self.feature;
+        let (cx, cy) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+        let r2 = (width.min(height) as f64 / 2.0).powi(2);
+        let a = Complex64::from_polar(f.inv_kappa(), -f.theta());
+        let t = Complex64::new(f.xi_x(), f.xi_y());
+        let mut most = 0.0f64;
+        for (x, y) in [
+            (-cx, -cy),
+            (cx, -cy),
+            (-cx, cy),
+            (cx, cy),
+            (0.0, -cy),
+            (0.0, cy),
+            (-cx, 0.0),
+            (cx, 0.0),
+        ] {
+            let p = Complex64::new(x, y);
+            let q = t + a * p;
+            most = most.max((a * p * p.norm_sqr() - q * q.norm_sqr()).norm() / r2);
+        }
+        most * 0.01
+    }
+
     /// The tilt of the camera's optical axis off the plane normal, degrees, for a rigid mount
     /// (the same tilt in both views) and a pinhole camera of focal length `focal_px` with its
     /// principal point at the centre of the `width x height` view: the homography's nearest
@@ -181,6 +257,8 @@ pub struct Registrar {
     has_mask: bool,
     /// Refinements left to the candidates of this frame ([`Config::candidate_budget`]).
     tries_left: usize,
+    /// The lens setting ([`Registrar::set_lens`]).
+    lens: Lens,
     /// The mask of this frame: the caller's and the static pattern's.
     frame_usable: Vec<bool>,
     static_tmp: Vec<f32>,
@@ -373,6 +451,7 @@ impl Registrar {
             cur_usable_half: vec![true; (w / 2) * (h / 2)],
             has_mask: false,
             tries_left: 0,
+            lens: Lens::PerRegistration,
             frame_usable: vec![true; w * h],
             static_tmp: vec![0.0; w * h],
             warped_keep: vec![1.0; w * h],
@@ -410,6 +489,32 @@ impl Registrar {
     /// The configuration this registrar was planned with.
     pub fn config(&self) -> &Config {
         &self.cfg
+    }
+
+    /// What the projective refinement takes of the camera's lens ([`Lens`]; the default
+    /// [`Lens::PerRegistration`]). It stays through [`Registrar::set_key`].
+    ///
+    /// # Errors
+    /// [`VisionError::BadConfig`] for a k that is not finite or beyond ±0.12 (the refinement's
+    /// reach, where the undistortion stops being one-to-one in the view's corners); the
+    /// previous setting is kept.
+    pub fn set_lens(&mut self, lens: Lens) -> Result<(), VisionError> {
+        if let Lens::EstimateFrom(k) | Lens::Known(k) = lens
+            && !(k.is_finite() && k.abs() <= crate::homography::MAX_RADIAL_K)
+        {
+            return Err(VisionError::BadConfig {
+                what: "lens k",
+                value: k,
+            });
+        }
+        self.lens = lens;
+        Ok(())
+    }
+
+    /// The lens setting of [`Registrar::set_lens`].
+    #[must_use]
+    pub fn lens(&self) -> Lens {
+        self.lens
     }
 
     /// Sets the key image `f` and precomputes its spectrum, its log-polar magnitude spectrum and

@@ -5,7 +5,9 @@ use std::io::IsTerminal as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use vservo_reference::extract::{DEFAULT_MIN_OVERLAP, DEFAULT_PEAK_FLOOR, DEFAULT_RELAY_THRESHOLD};
+use vservo_reference::extract::{
+    DEFAULT_LENS_FRAMES, DEFAULT_MIN_OVERLAP, DEFAULT_PEAK_FLOOR, DEFAULT_RELAY_THRESHOLD,
+};
 use vservo_reference::source::FOLDER_PERIOD_S;
 use vservo_reference::{ExtractConfig, Extraction, Filter, FrameSource};
 
@@ -74,6 +76,12 @@ pub struct Args {
     /// of a pixel, about a fifth faster).
     #[arg(long)]
     pub no_warm_start: bool,
+    /// Fix the lens's radial coefficient at the median of the first N registrations whose
+    /// motion shows it, then stop estimating it (the fine level's steps halve); 0 estimates
+    /// it with every registration, [0, 1000] (default 8; with --calibration the frames are
+    /// undistorted and it is 0 from the start).
+    #[arg(long, value_parser = int_in(0usize, 1000))]
+    pub lens_frames: Option<usize>,
     /// Write figures (SVG and PNG) into this folder: xi_ref (Fig. 5) and dxi_ref (Figs. 11/12).
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
@@ -121,6 +129,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(super::register::load_calibration)
         .transpose()?;
     cfg.warm_start = !args.no_warm_start && file.warm_start.unwrap_or(true);
+    cfg.lens_frames = args
+        .lens_frames
+        .or(file.lens_frames)
+        .unwrap_or(DEFAULT_LENS_FRAMES);
+    anyhow::ensure!(
+        cfg.lens_frames <= 1000,
+        "lens-frames = {}: must be in [0, 1000]",
+        cfg.lens_frames
+    );
     let max_tilt = args
         .max_tilt_deg
         .or(file.max_tilt_deg)
@@ -140,6 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         indicatif::ProgressBar::hidden()
     };
+    let lens_frames = cfg.lens_frames;
     let result = vservo_reference::extract(&mut source, cfg, |n| bar.set_position(n as u64));
     bar.finish_and_clear();
     let ex = result?;
@@ -191,6 +209,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         None => eprintln!("camera tilt not estimated: no registration showed one"),
     }
+    match ex.lens_k {
+        Some(k) if ex.lens_estimates == 0 => {
+            eprintln!("lens: k = {k} (undistorted by the calibration)")
+        }
+        Some(k) => eprintln!(
+            "lens: k = {k:.5}, the median of {} registrations, fixed from then on",
+            ex.lens_estimates
+        ),
+        None if lens_frames == 0 => {
+            eprintln!("lens: k estimated with every registration (lens-frames 0)")
+        }
+        None => eprintln!(
+            "lens: k estimated with every registration (fewer than {lens_frames} showed it)"
+        ),
+    }
     Ok(())
 }
 
@@ -213,6 +246,7 @@ struct Settings {
     skip_bad: Option<bool>,
     warm_start: Option<bool>,
     max_tilt_deg: Option<f64>,
+    lens_frames: Option<usize>,
 }
 
 fn filter_from_text<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Filter>, D::Error> {
