@@ -1,8 +1,10 @@
 //! Extraction throughput at 256x256 on one thread: the registration alone next to the whole
 //! extraction per frame (crop, registration, relay bookkeeping), so one run shows that
 //! extraction is bounded by registration; the whole extraction with and without the warm
-//! start (`ExtractConfig::warm_start`), in the same run. Frames are the bank's spiral (VSERVO_BANK) decoded
-//! once up front, so file decoding is not part of either figure.
+//! start (`ExtractConfig::warm_start`), and with the lens estimated in every registration
+//! instead of fixed after the first frames (`ExtractConfig::lens_frames` 0), in the same run.
+//! Frames are the bank's spiral (VSERVO_BANK) decoded once up front, so file decoding is not
+//! part of any figure.
 
 #![allow(
     missing_docs,
@@ -48,9 +50,12 @@ fn bench(c: &mut Criterion) {
     g.throughput(Throughput::Elements(n));
     let mut full = ExtractConfig::default();
     full.warm_start = false;
+    let mut lens_every = ExtractConfig::default();
+    lens_every.lens_frames = 0;
     for (name, cfg) in [
         ("whole_extraction", ExtractConfig::default()),
         ("whole_extraction_without_warm_start", full),
+        ("whole_extraction_lens_in_every_registration", lens_every),
     ] {
         g.bench_function(name, |b| {
             b.iter(|| {

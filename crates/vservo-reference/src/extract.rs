@@ -88,12 +88,15 @@ pub struct ExtractConfig {
     ///
     /// Why: a lens is the camera's, not a pair of frames'. Estimated with every homography, k
     /// and the projective terms trade off along a weakly determined direction and the fine
-    /// level takes twice the steps (the bank's spiral, issue 16).
+    /// level takes twice the steps (the bank's spiral, issue 16). At most [`MAX_LENS_FRAMES`].
     pub lens_frames: usize,
 }
 
 /// Default [`ExtractConfig::lens_frames`].
 pub const DEFAULT_LENS_FRAMES: usize = 8;
+
+/// The largest [`ExtractConfig::lens_frames`]: the estimates are held until k is fixed.
+pub const MAX_LENS_FRAMES: usize = 1000;
 
 impl ExtractConfig {
     /// The defaults for N x N registration.
@@ -146,6 +149,9 @@ impl ExtractConfig {
         }
         if !(0.0..=1.0).contains(&self.relay_confidence) {
             return bad("relay_confidence", self.relay_confidence.to_string());
+        }
+        if self.lens_frames > MAX_LENS_FRAMES {
+            return bad("lens_frames", self.lens_frames.to_string());
         }
         self.filter
             .validate()

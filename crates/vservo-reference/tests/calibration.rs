@@ -5,6 +5,7 @@
 
 use sim_robot::render::{Camera, Renderer, Texture};
 use vservo_control::{Pose, geometry};
+use vservo_reference::extract::MAX_LENS_FRAMES;
 use vservo_reference::{ExtractConfig, Extractor, ReferenceError};
 use vservo_testkit::lens::{opencv_yaml, similarity_through_lens, through_lens};
 use vservo_testkit::{F_PX, KEY, wire_pose};
@@ -182,6 +183,20 @@ fn an_uncalibrated_lens_is_fixed_after_the_first_frames_at_the_lenss_k() {
         xy + scale < 0.5 * (plain_xy + plain_scale),
         "the lens term should matter: {xy:.3} px, {scale:.3} % against {plain_xy:.3} px, \
          {plain_scale:.3} % without it"
+    );
+
+    let mut too_many = ExtractConfig::new(SIZE);
+    too_many.lens_frames = MAX_LENS_FRAMES + 1;
+    let e = Extractor::new(too_many).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ReferenceError::BadConfig {
+                what: "lens_frames",
+                ..
+            }
+        ),
+        "{e}"
     );
 
     let mut calibrated = ExtractConfig::new(SIZE);

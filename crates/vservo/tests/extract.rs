@@ -322,6 +322,31 @@ fn extract_takes_its_settings_from_a_config_file() {
         "none"
     );
 
+    // The lens fixed after the first frames (the shipped default), or estimated with every
+    // registration; a count out of range is one line naming it.
+    std::fs::write(&cfg, "lens-frames = 4\n").unwrap();
+    let o = extract(&y4m, &out, &["--config", cfg.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("the median of 4 registrations"), "{err}");
+    assert!(Reference::load(&out).unwrap().metadata().lens_k.is_some());
+    let o = extract(&y4m, &out, &["--lens-frames", "0"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("estimated with every registration"), "{err}");
+    assert_eq!(Reference::load(&out).unwrap().metadata().lens_k, None);
+    std::fs::write(&cfg, "lens-frames = 5000\n").unwrap();
+    let o = extract(
+        &y4m,
+        &d.join("bad.csv"),
+        &["--config", cfg.to_str().unwrap()],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("lens-frames = 5000"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(!d.join("bad.csv").exists());
+
     std::fs::write(&cfg, "size = 256\nfliter = \"none\"\n").unwrap();
     let o = extract(
         &y4m,

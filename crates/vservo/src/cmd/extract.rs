@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context as _;
 use vservo_reference::extract::{
     DEFAULT_LENS_FRAMES, DEFAULT_MIN_OVERLAP, DEFAULT_PEAK_FLOOR, DEFAULT_RELAY_THRESHOLD,
+    MAX_LENS_FRAMES,
 };
 use vservo_reference::source::FOLDER_PERIOD_S;
 use vservo_reference::{ExtractConfig, Extraction, Filter, FrameSource};
@@ -80,7 +81,7 @@ pub struct Args {
     /// motion shows it, then stop estimating it (the fine level's steps halve); 0 estimates
     /// it with every registration, [0, 1000] (default 8; with --calibration the frames are
     /// undistorted and it is 0 from the start).
-    #[arg(long, value_parser = int_in(0usize, 1000))]
+    #[arg(long, value_parser = int_in(0usize, MAX_LENS_FRAMES))]
     pub lens_frames: Option<usize>,
     /// Write figures (SVG and PNG) into this folder: xi_ref (Fig. 5) and dxi_ref (Figs. 11/12).
     #[arg(long, value_name = "DIR")]
@@ -134,8 +135,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .or(file.lens_frames)
         .unwrap_or(DEFAULT_LENS_FRAMES);
     anyhow::ensure!(
-        cfg.lens_frames <= 1000,
-        "lens-frames = {}: must be in [0, 1000]",
+        cfg.lens_frames <= MAX_LENS_FRAMES,
+        "lens-frames = {}: must be in [0, {MAX_LENS_FRAMES}]",
         cfg.lens_frames
     );
     let max_tilt = args
