@@ -268,23 +268,31 @@ fn the_vision_step_estimates_the_mount_tilt_of_its_frames() {
 
 /// Issue 16: the registrars take the lens that the teaching video's extraction fixed (the
 /// reference's `lens_k`, the same camera), none with `camera.calibration` (its frames are
-/// undistorted), and estimate it in every registration when the reference has none; a
-/// `lens_k` beyond the registration's reach is a start-up error naming the file and the key.
+/// undistorted), and estimate it in every registration when the reference has none; k is
+/// scaled to this window when the reference's is another size; a `lens_k` beyond the
+/// registration's reach is a start-up error naming the file and the key.
 #[test]
 fn the_references_lens_is_applied_unless_the_calibration_undistorts_the_frames() {
     let dir = vservo_testkit::temp_dir("lens");
     let cal_path = write(&dir, "camera.yaml", &yaml());
-    let with_lens = |k: Option<f64>| {
-        let r = reference(4, SIZE);
+    let with_lens_of = |k: Option<f64>, window: usize| {
+        let r = reference(4, window);
         let mut meta = r.metadata().clone();
         meta.lens_k = k;
         Arc::new(vservo_reference::Reference::new(meta, r.samples().to_vec()).unwrap())
     };
-    let step = |extra: &str, k: Option<f64>| {
+    let step_of = |extra: &str, k: Option<f64>, window: usize| {
         let cfg = config(extra);
         let inputs = VisionInputs::load(&cfg).unwrap();
-        VisionStep::with_inputs(&cfg, with_lens(k), None, inputs)
+        VisionStep::with_inputs(&cfg, with_lens_of(k, window), None, inputs)
     };
+    let step = |extra: &str, k: Option<f64>| step_of(extra, k, SIZE);
+    // k is relative to half the window: a reference extracted at twice this window's size
+    // has a lens four times as strong in its terms.
+    assert_eq!(
+        step_of("", Some(0.04), 2 * SIZE).unwrap().lens(),
+        Lens::Known(0.01)
+    );
     let calibrated = format!("calibration = {cal_path:?}\n");
     assert_eq!(step("", Some(0.03)).unwrap().lens(), Lens::Known(0.03));
     assert_eq!(step("", None).unwrap().lens(), Lens::PerRegistration);

@@ -421,7 +421,19 @@ impl Reference {
                     "width" => width = Some(int("width")?),
                     "height" => height = Some(int("height")?),
                     "focal_px" => focal_px = Some(num("focal_px")?),
-                    "lens_k" => lens_k = Some(num("lens_k")?),
+                    "lens_k" => {
+                        let k = num("lens_k")?;
+                        if k.abs() > vservo_vision::MAX_LENS_K {
+                            return Err(perr(
+                                line_no,
+                                format!(
+                                    "lens_k: {k} is beyond the lens model's reach ±{}",
+                                    vservo_vision::MAX_LENS_K
+                                ),
+                            ));
+                        }
+                        lens_k = Some(k);
+                    }
                     "period_s" => period_s = Some(num("period_s")?),
                     "filter" => {
                         filter = Some(
@@ -737,6 +749,22 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("expected 12 fields"), "{e}");
+        // A lens beyond the model's reach, or not a number.
+        for (k, what) in [("0.5", "reach"), ("abc", "not a number")] {
+            let lens = lines
+                .iter()
+                .position(|l| l.starts_with("# lens_k:"))
+                .unwrap();
+            let mut bad: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
+            bad[lens] = format!("# lens_k: {k}");
+            let e = Reference::parse(&bad.join("\n"), p)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(&format!(":{}:", lens + 1)) && e.contains("lens_k") && e.contains(what),
+                "{e}"
+            );
+        }
         // No rows.
         let e = Reference::parse(&lines[..=hdr].join("\n"), p).unwrap_err();
         assert!(matches!(e, ReferenceError::EmptyReference { .. }));

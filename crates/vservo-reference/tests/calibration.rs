@@ -15,6 +15,17 @@ const SIZE: usize = 128;
 const W: usize = 176;
 const H: usize = 144;
 
+/// The `W x H` camera of the lens tests.
+fn camera() -> Camera {
+    Camera {
+        width: W,
+        height: H,
+        focal_px: F_PX,
+        supersample: 2,
+        noise_sigma: 1.0,
+    }
+}
+
 /// A short teaching motion: down by 8 %, a turn of 0.1 rad and a few millimetres sideways.
 fn pose(i: usize) -> Pose {
     let s = i as f64 / 15.0;
@@ -72,14 +83,7 @@ fn extract_with(
 fn a_video_through_a_calibrated_lens_extracts_the_ideal_cameras_reference() {
     let cal =
         Calibration::from_yaml(&opencv_yaml(W, H, F_PX, [-0.3, 0.09, 1e-3, -1.5e-3, 0.0])).unwrap();
-    let camera = Camera {
-        width: W,
-        height: H,
-        focal_px: F_PX,
-        supersample: 2,
-        noise_sigma: 1.0,
-    };
-    let mut renderer = Renderer::new(camera, Texture::procedural(7), 3);
+    let mut renderer = Renderer::new(camera(), Texture::procedural(7), 3);
     let frames: Vec<Vec<u8>> = (0..16)
         .map(|i| {
             let mut img = vec![0u8; W * H];
@@ -113,26 +117,19 @@ fn a_video_through_a_calibrated_lens_extracts_the_ideal_cameras_reference() {
     assert!(e.to_string().contains("640"), "{e}");
 }
 
-/// Frame times pushed by hand must increase: a repeated or backward time (a broken video's
-/// timestamps) is an error naming the frame, not a reference with a zero interval.
 /// Issue 16: without a calibration, the lens's k is estimated with the first
 /// `ExtractConfig::lens_frames` registrations that show it and then fixed for the video. Through
-/// a plumb-bob lens (k1 = −0.3, k2 = 0.09), the fixed k is the lens's (the registrar's model
-/// `p·(1 + k·|p|²/R²)` is OpenCV's undistortion to first order, k ≈ −k1·(R/f)² = 0.0137 for the
-/// 128² window), and the reference is as accurate as with k estimated in every registration,
-/// and more than without the lens term. With a calibration, k is 0 from the start.
+/// a plumb-bob lens (k1 = −1), the fixed k is the lens's (the registrar's model
+/// `p·(1 + k·|p|²/R²)` is OpenCV's undistortion to first order, k ≈ −k1·(R/f)² = 0.0455 for the
+/// 128² window; the fit over the view reads about 0.055), and the reference against the
+/// similarity of the mapping through the lens is as accurate as with k estimated in every
+/// registration, and more than without the lens term. With a calibration, k is 0 from the
+/// start.
 #[test]
 fn an_uncalibrated_lens_is_fixed_after_the_first_frames_at_the_lenss_k() {
     let dist = [-1.0, 0.0, 0.0, 0.0, 0.0];
     let cal = Calibration::from_yaml(&opencv_yaml(W, H, F_PX, dist)).unwrap();
-    let camera = Camera {
-        width: W,
-        height: H,
-        focal_px: F_PX,
-        supersample: 2,
-        noise_sigma: 1.0,
-    };
-    let mut renderer = Renderer::new(camera, Texture::procedural(11), 3);
+    let mut renderer = Renderer::new(camera(), Texture::procedural(11), 3);
     // Twice `pose`'s pace: the motion shows the lens from about frame 10 on.
     let pose = |i: usize| pose(2 * i);
     const FRAMES: usize = 32;
@@ -209,6 +206,8 @@ fn an_uncalibrated_lens_is_fixed_after_the_first_frames_at_the_lenss_k() {
     );
 }
 
+/// Frame times pushed by hand must increase: a repeated or backward time (a broken video's
+/// timestamps) is an error naming the frame, not a reference with a zero interval.
 #[test]
 fn frame_times_that_do_not_increase_are_an_error_naming_the_frame() {
     let mut renderer = Renderer::new(

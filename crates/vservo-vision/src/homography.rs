@@ -86,11 +86,8 @@ pub(crate) struct Radial {
     table: &'static RatioTable,
 }
 
-/// The largest |k| the refinement keeps. `U` must be one-to-one out to the view's corners
-/// (|p|² = 2R²): `1 + 3k·2 > 0`, k > −1/6; 0.12 keeps a margin and moves a corner by a quarter
-/// of its radius, beyond a lens that the 4-DOF control could use uncalibrated (the realism
-/// bank's reach ±0.08).
-pub(crate) const MAX_RADIAL_K: f64 = 0.12;
+/// The largest |k| the refinement keeps ([`crate::MAX_LENS_K`]).
+const MAX_RADIAL_K: f64 = crate::MAX_LENS_K;
 
 impl Radial {
     pub(crate) fn new(k: f64, w: usize, h: usize) -> Self {
@@ -179,7 +176,7 @@ const RATIO_FOLD_NEAR: f64 = -0.139;
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct RefinedH {
     pub(crate) h: Homography,
-    /// The radial distortion estimated with it (`None` when not estimated).
+    /// The lens term it used, estimated or fixed (`None` without one).
     pub(crate) radial: Option<Radial>,
     pub(crate) gain: f64,
     pub(crate) offset: f64,
@@ -189,8 +186,9 @@ pub(crate) struct RefinedH {
 /// As [`crate::refine::refine`], for a homography. `pairs` must hold the robust weighting's
 /// state: the σ of the residuals carried over from the similarity levels.
 ///
-/// With `radial` (a start for [`Radial::k`]) the lens's radial distortion is a ninth unknown:
-/// key pixel `q` is compared with the current image at `U⁻¹(H·U(q))`. Its column of the normal
+/// With `lens` [`LensTerm::Estimate`] (from a start for [`Radial::k`]) the lens's radial
+/// distortion is a ninth unknown, and with [`LensTerm::Fixed`] a known k: key pixel `q` is
+/// compared with the current image at `U⁻¹(H·U(q))`. Its column of the normal
 /// equations is the key gradient along the displacement a change of `k` makes, carried to the
 /// key, `(q|q|² − A⁻¹·p|p|²)/R²` (`A` the affine part of H, `p = H·U(q)`; first order in `k`):
 /// an approximate Jacobian, which changes the rate of convergence, not the solution the steps

@@ -335,32 +335,27 @@ fn extract_takes_its_settings_from_a_config_file() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("estimated with every registration"), "{err}");
     assert_eq!(Reference::load(&out).unwrap().metadata().lens_k, None);
-    std::fs::write(&cfg, "lens-frames = 5000\n").unwrap();
-    let o = extract(
-        &y4m,
-        &d.join("bad.csv"),
-        &["--config", cfg.to_str().unwrap()],
-    );
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    // A bad settings file: one line naming what is wrong, and no output.
+    let rejected = |text: &str| {
+        std::fs::write(&cfg, text).unwrap();
+        let o = extract(
+            &y4m,
+            &d.join("bad.csv"),
+            &["--config", cfg.to_str().unwrap()],
+        );
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(!d.join("bad.csv").exists());
+        err
+    };
+    let err = rejected("lens-frames = 5000\n");
     assert!(err.contains("lens-frames = 5000"), "{err}");
-    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-    assert!(!d.join("bad.csv").exists());
-
-    std::fs::write(&cfg, "size = 256\nfliter = \"none\"\n").unwrap();
-    let o = extract(
-        &y4m,
-        &d.join("bad.csv"),
-        &["--config", cfg.to_str().unwrap()],
-    );
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = rejected("size = 256\nfliter = \"none\"\n");
     assert!(
         err.contains("extract.toml:2") && err.contains("fliter"),
         "{err}"
     );
-    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
-    assert!(!d.join("bad.csv").exists());
     std::fs::remove_dir_all(&d).ok();
 }
 

@@ -244,9 +244,13 @@ impl VisionStep {
         // The lens (issue 16): frames undistorted with the calibration have none left; an
         // uncalibrated camera takes the k that its teaching video's extraction fixed (the same
         // camera), or estimates it in every registration when the reference has none.
-        let lens = match (&inputs.undistort, reference.metadata().lens_k) {
+        // k is relative to half the window's side: the reference's window may be another size
+        // (both are centre crops at the camera's pixel scale).
+        let meta = reference.metadata();
+        let to_window = (n as f64 / meta.width.min(meta.height) as f64).powi(2);
+        let lens = match (&inputs.undistort, meta.lens_k) {
             (Some(_), _) => Lens::Known(0.0),
-            (None, Some(k)) => Lens::Known(k),
+            (None, Some(k)) => Lens::Known(k * to_window),
             (None, None) => Lens::PerRegistration,
         };
         let plan = || -> Result<Registrar, DaemonError> {

@@ -92,7 +92,9 @@ pub struct Config {
     /// `p_ideal = p·(1 + k·|p|²/R²)` in centred pixels, R half the shorter side (the realism
     /// bank's model). The reported ξ is then the least-squares similarity of the whole
     /// estimated mapping over the overlap. A calibrated camera is better undistorted before
-    /// registration (`Calibration`); this is for the lens nobody calibrated.
+    /// registration (`Calibration`); this is for the lens nobody calibrated. Over a video the
+    /// lens is better estimated once and then known ([`crate::Lens`],
+    /// [`crate::Registrar::set_lens`]), as the extraction does.
     ///
     /// Why: a homography cannot follow radial distortion, so its fit to the intensities weighs
     /// the distortion by where the texture is, as a similarity fit does a tilt. Measured

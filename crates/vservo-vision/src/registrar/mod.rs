@@ -139,6 +139,12 @@ pub enum Lens {
     Known(f64),
 }
 
+/// The largest |k| of the lens model ([`Lens`], [`Config::radial_distortion`]). `U` must be
+/// one-to-one out to the view's corners (|p|² = 2R²): `1 + 3k·2 > 0`, k > −1/6; 0.12 keeps a
+/// margin and moves a corner by a quarter of its radius, beyond a lens that the 4-DOF control
+/// could use uncalibrated (the realism bank's reach ±0.08).
+pub const MAX_LENS_K: f64 = 0.12;
+
 /// Least motion between two views, in px at the view's corners per 0.01 of the lens
 /// coefficient k, for [`Registration::observed_lens_k`] to report k: with no motion, or a
 /// rotation about the centre, every k gives the same mapping (the lens is symmetric), so the
@@ -492,15 +498,16 @@ impl Registrar {
     }
 
     /// What the projective refinement takes of the camera's lens ([`Lens`]; the default
-    /// [`Lens::PerRegistration`]). It stays through [`Registrar::set_key`].
+    /// [`Lens::PerRegistration`]). [`Lens::EstimateFrom`] and [`Lens::Known`] apply whatever
+    /// [`Config::radial_distortion`] says. It stays through [`Registrar::set_key`].
     ///
     /// # Errors
-    /// [`VisionError::BadConfig`] for a k that is not finite or beyond ±0.12 (the refinement's
-    /// reach, where the undistortion stops being one-to-one in the view's corners); the
-    /// previous setting is kept.
+    /// [`VisionError::BadConfig`] for a k that is not finite or beyond ±[`MAX_LENS_K`] (the
+    /// refinement's reach, where the undistortion stops being one-to-one in the view's
+    /// corners); the previous setting is kept.
     pub fn set_lens(&mut self, lens: Lens) -> Result<(), VisionError> {
         if let Lens::EstimateFrom(k) | Lens::Known(k) = lens
-            && !(k.is_finite() && k.abs() <= crate::homography::MAX_RADIAL_K)
+            && !(k.is_finite() && k.abs() <= MAX_LENS_K)
         {
             return Err(VisionError::BadConfig {
                 what: "lens k",
