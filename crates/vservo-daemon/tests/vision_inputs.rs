@@ -302,10 +302,9 @@ fn the_references_lens_is_applied_unless_the_calibration_undistorts_the_frames()
     );
     for bad in [0.5, -0.3] {
         let e = step("", Some(bad)).unwrap_err();
-        assert!(
-            matches!(&e, DaemonError::Config(ConfigError::BadFile { key, .. }) if key == "reference.file"),
-            "{e}"
-        );
+        let named = matches!(&e, DaemonError::Config(ConfigError::BadFile { key, .. })
+            if key == "reference.file");
+        assert!(named, "{e}");
         let msg = e.to_string();
         assert!(msg.contains("lens_k") && msg.contains("r.csv"), "{msg}");
     }

@@ -82,9 +82,9 @@ pub struct ExtractConfig {
     /// coefficient k is estimated with each of the first `lens_frames` confident
     /// registrations whose motion shows it (`vservo_vision::Registration::observed_lens_k`),
     /// then fixed at their median for the rest of the video
-    /// (`vservo_vision::Registrar::set_lens`, `Lens::Known`); 0 estimates it in every registration. With a
-    /// calibration the frames are undistorted, and k is 0 from the start. Default
-    /// [`DEFAULT_LENS_FRAMES`].
+    /// (`vservo_vision::Registrar::set_lens`, `Lens::Known`); 0 estimates it in every
+    /// registration. With a calibration the frames are undistorted, and k is 0 from the start.
+    /// Default [`DEFAULT_LENS_FRAMES`].
     ///
     /// Why: a lens is the camera's, not a pair of frames'. Estimated with every homography, k
     /// and the projective terms trade off along a weakly determined direction and the fine

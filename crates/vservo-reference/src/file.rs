@@ -19,9 +19,9 @@
 //! are written in Rust's shortest round-trip form, so `save` then `load` gives back the same
 //! bits. Metadata keys: `format` (`vservo-reference 1`), `width`, `height` (registration size,
 //! px), `focal_px` (optional), `lens_k` (optional: the uncalibrated lens's radial coefficient
-//! that the extraction fixed, `vservo_vision::Lens::Known`), `filter` (see [`Filter`]), `period_s`, `source` (optional),
-//! `interpolated` (comma-separated frame indices filled in by `--skip-bad`, optional). Unknown
-//! metadata keys are kept in [`Metadata::extra`].
+//! that the extraction fixed, `vservo_vision::Lens::Known`), `filter` (see [`Filter`]),
+//! `period_s`, `source` (optional), `interpolated` (comma-separated frame indices filled in by
+//! `--skip-bad`, optional). Unknown metadata keys are kept in [`Metadata::extra`].
 //!
 //! [`Reference::save`] writes a temporary file next to the target and renames it into place, so
 //! a reader never sees a half-written reference.
