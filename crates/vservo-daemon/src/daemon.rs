@@ -102,13 +102,6 @@ impl Daemon {
             Some(r) => r,
             None => Reference::load(&cfg.reference.file)?,
         };
-        if let (None, Some(k)) = (&inputs.undistort, reference.metadata().lens_k) {
-            info!(
-                k,
-                "reference lens_k: the uncalibrated lens that the extraction fixed, applied and \
-                 not estimated"
-            );
-        }
         let reference = Arc::new(reference);
         let ref_frames = match options.frames.take() {
             Some(f) => Some(f),

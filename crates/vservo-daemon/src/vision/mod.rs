@@ -253,6 +253,13 @@ impl VisionStep {
             (None, Some(k)) => Lens::Known(k * to_window),
             (None, None) => Lens::PerRegistration,
         };
+        if let (None, Lens::Known(k)) = (&inputs.undistort, lens) {
+            tracing::info!(
+                k,
+                "reference lens_k: the uncalibrated lens that the extraction fixed, applied and \
+                 not estimated"
+            );
+        }
         let plan = || -> Result<Registrar, DaemonError> {
             let mut r = Registrar::new(rc.clone())?;
             r.set_lens(lens).map_err(|e| ConfigError::BadFile {
