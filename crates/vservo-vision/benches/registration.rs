@@ -1,7 +1,8 @@
 //! Speed of the registration stages on 256x256 images, in one run (issue 3): a bare complex
 //! f32 2-D FFT with rustfft (the yardstick), translation-only POC, the full registration
-//! against a precomputed key, and the registration from a nearby prior (tracking), each also
-//! with the refinement on the strongest half of its sample grid.
+//! against a precomputed key, and the registration from a nearby prior (tracking; also with a
+//! tracking loop's little rotation and scale, whose Step 4 needs no warp), each also with the
+//! refinement on the strongest half of its sample grid.
 
 #![allow(
     missing_docs,
@@ -49,6 +50,20 @@ fn stages(c: &mut Criterion) {
     c.bench_function("register_near_256", |b| {
         b.iter(|| {
             reg.register_near(black_box(&similar), black_box(&prior))
+                .expect("register_near")
+        })
+    });
+    // A tracking loop's pair: 0.1° and 0.1 % of rotation and scale (0.35 px at the corners,
+    // below NEAR_IDENTITY_PX: Step 4 without its warp), the prior 1 px off.
+    let small = sinusoid_view(N, (3.1, -2.2), 1.001, 0.1f64.to_radians());
+    let small = ImageView::new(N, N, &small).expect("view");
+    let small_prior = {
+        let f = reg.register(&small).expect("register").feature;
+        vservo_vision::Feature::new(f.xi_x() + 1.0, f.xi_y() - 0.5, f.inv_kappa(), f.theta())
+    };
+    c.bench_function("register_near_256_small_motion", |b| {
+        b.iter(|| {
+            reg.register_near(black_box(&small), black_box(&small_prior))
                 .expect("register_near")
         })
     });

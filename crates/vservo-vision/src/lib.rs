@@ -53,8 +53,8 @@ pub use error::VisionError;
 pub use image::ImageView;
 pub use registrar::{
     CONFIDENCE_THRESHOLD, Config, Lens, MASK_TAPER_PX, MAX_LENS_K, MAX_SIZE,
-    MIN_LENS_SENSITIVITY_PX, MIN_SIZE, MIN_STD_DEV, MIN_TILT_SENSITIVITY_PX_PER_DEG, Registrar,
-    Registration, Robustness, Translation,
+    MIN_LENS_SENSITIVITY_PX, MIN_SIZE, MIN_STD_DEV, MIN_TILT_SENSITIVITY_PX_PER_DEG,
+    NEAR_IDENTITY_PX, Registrar, Registration, Robustness, Translation,
 };
 /// The feature vector ξ that [`Registrar::register`] returns (DESIGN.md §1), re-exported from
 /// `vservo-geometry` so callers name one type.

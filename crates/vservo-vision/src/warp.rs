@@ -37,6 +37,12 @@ pub(crate) fn warp_bilinear(
     out: &mut [f32],
     inside: &mut [bool],
 ) {
+    if b == Complex64::new(1.0, 0.0) && c == Complex64::new(0.0, 0.0) {
+        // The identity: every pixel is its own source.
+        out.copy_from_slice(src);
+        inside.fill(true);
+        return;
+    }
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     for (y, (orow, irow)) in out
         .chunks_exact_mut(w)
@@ -203,6 +209,14 @@ mod tests {
                 h2,
                 Complex64::from_polar(1.07, 1.5),
                 Complex64::new(-3.2, 2.9),
+            ),
+            // The identity, copied.
+            (
+                &img,
+                w,
+                h,
+                Complex64::new(1.0, 0.0),
+                Complex64::new(0.0, 0.0),
             ),
         ];
         for (img, w, h, b, c) in cases {

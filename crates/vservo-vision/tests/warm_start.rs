@@ -13,8 +13,13 @@
 //! Held to: at most one pair fewer than `register` (the knife edge stays), no failure at or
 //! above the threshold (issue 14's target), the median no worse than `register`'s.
 
+mod util;
+
+use util::{Texture, render};
 use vservo_testkit::pairs::{self as banks, Pair, Scored};
-use vservo_vision::{CONFIDENCE_THRESHOLD, Config, Feature};
+use vservo_vision::{
+    CONFIDENCE_THRESHOLD, Config, Feature, ImageView, NEAR_IDENTITY_PX, Registrar,
+};
 
 /// Failures of `register_near` scoring at or above the threshold, at most (issue 14's target).
 const TRUSTED_FAILURES_TARGET: usize = 0;
@@ -115,4 +120,72 @@ fn register_near_is_as_good_as_register_and_a_prior_never_makes_a_mismatch_trust
         ));
     }
     assert!(misses.is_empty(), "{}", misses.join("\n"));
+}
+
+/// A tracking loop's prior: a fraction of a pixel of rotation and scale at the corners, which
+/// Step 4 of `register_near` leaves in the current image (`NEAR_IDENTITY_PX`). The result is
+/// the registration from scratch's (which undoes its own log-polar estimate), and so is the
+/// translation peak that the daemon's `lost-peak` and the extraction's relay rule read.
+#[test]
+fn a_prior_of_little_rotation_and_scale_registers_as_from_scratch() {
+    const N: usize = 128;
+    let tex = Texture::new(31);
+    let mut reg = Registrar::new(Config::new(N, N)).expect("plan");
+    let key = render(&tex, N, N, (0.0, 0.0), 1.0, 0.0, 1.0, 1);
+    reg.set_key(&ImageView::new(N, N, &key).expect("view"))
+        .expect("key");
+    let half_diagonal = 0.5 * (N as f64).hypot(N as f64);
+    // (ξ, 1/κ, θ) of the current image; the prior is 0.8 px and a little rotation off.
+    let cases = [
+        ((3.2, -1.7), 1.0, 0.15f64.to_radians()),
+        ((-6.4, 2.9), 1.004, 0.0),
+        ((0.6, 4.1), 0.998, -0.1f64.to_radians()),
+        ((-2.5, -5.3), 1.0, 0.0),
+    ];
+    for (k, &(xi, inv_kappa, theta)) in cases.iter().enumerate() {
+        let cur = render(&tex, N, N, xi, inv_kappa, theta, 1.0, 2 + k as u64);
+        let cur = ImageView::new(N, N, &cur).expect("view");
+        let prior = Feature::new(
+            xi.0 + 0.8,
+            xi.1 - 0.4,
+            inv_kappa,
+            theta + 0.03f64.to_radians(),
+        );
+        let corner_px = (unit_radius_move(&prior) * half_diagonal).abs();
+        assert!(
+            corner_px < NEAR_IDENTITY_PX,
+            "case {k}: the prior moves the corners by {corner_px:.3} px, not below {NEAR_IDENTITY_PX}"
+        );
+        let full = reg.register(&cur).expect("register");
+        let near = reg.register_near(&cur, &prior).expect("register_near");
+        assert!(
+            near.from_prior,
+            "case {k}: fell back to the full registration"
+        );
+        let (f, n) = (full.feature, near.feature);
+        let d_xy = (f.xi_x() - n.xi_x()).hypot(f.xi_y() - n.xi_y());
+        let e_xy = (n.xi_x() - xi.0).hypot(n.xi_y() - xi.1);
+        assert!(d_xy < 0.01, "case {k}: ξ {n:?} against {f:?} from scratch");
+        assert!(e_xy < 0.03, "case {k}: ξ {n:?} against the truth {xi:?}");
+        assert!(
+            (f.inv_kappa() - n.inv_kappa()).abs() < 1e-4,
+            "case {k}: {n:?} / {f:?}"
+        );
+        assert!(
+            (f.theta() - n.theta()).abs() < 1e-4,
+            "case {k}: {n:?} / {f:?}"
+        );
+        assert!(
+            (near.peak - full.peak).abs() < 0.03 * full.peak,
+            "case {k}: peak {:.4} against {:.4} from scratch",
+            near.peak,
+            full.peak
+        );
+    }
+}
+
+/// |(1/κ)·e^{iθ} − 1|: what the prior's rotation and scale move a point at unit radius.
+fn unit_radius_move(prior: &Feature) -> f64 {
+    let (s, t) = (1.0 / prior.inv_kappa(), prior.theta());
+    (s * t.cos() - 1.0).hypot(s * t.sin())
 }

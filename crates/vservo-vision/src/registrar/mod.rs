@@ -43,6 +43,17 @@ pub const CONFIDENCE_THRESHOLD: f64 = 0.5;
 /// the POC window.
 pub const MASK_TAPER_PX: usize = 8;
 
+/// [`Registrar::register_near`] leaves the current image as it is for Step 4 (a copy in
+/// place of a bilinear warp) when the prior's rotation and scale move the view's corners by
+/// less than this, px; the refinement starts from the prior's rotation and scale all the same.
+/// Step 4 needs them undone only well enough for the translation POC to find its peak, and
+/// [`Registrar::register`] undoes them from its log-polar estimate, whose cells are 0.70° and
+/// 3 % of scale (at a tenth of a cell, 0.22 px and 0.55 px at a 256² view's corners). Why: a
+/// tracking loop's prior is its last tracking error, a fraction of a pixel at the corners (the
+/// daemon's median 0.26 px against sim-robot), and the warp was ~230 µs of its ~1.6 ms
+/// registration (issue 16).
+pub const NEAR_IDENTITY_PX: f64 = 0.5;
+
 /// The pixel spacing at which [`Config::zoom_in_pass`] samples the current image.
 const ZOOM_IN_SPACING: f64 = 2.0;
 /// Refinements [`Config::zoom_in_pass`] may spend (its Step 4's θ, θ + π and shift aliases).
@@ -677,8 +688,14 @@ impl Registrar {
         self.load(current)?;
         self.cur_r_sigma = f64::NAN;
         let (theta, inv_kappa) = (prior.theta(), prior.inv_kappa());
+        let mut b = Complex64::from_polar(1.0 / inv_kappa, theta);
+        let half_diagonal = 0.5 * (self.w as f64).hypot(self.h as f64);
+        if (b - 1.0).norm() * half_diagonal < NEAR_IDENTITY_PX {
+            // Step 4 only needs the rotation and scale out of the way of the translation peak.
+            b = Complex64::new(1.0, 0.0);
+        }
         self.warp_current(Warp {
-            b: Complex64::from_polar(1.0 / inv_kappa, theta),
+            b,
             c: Complex64::new(0.0, 0.0),
         });
         self.window_warped(WarpedWindow::Taper);
