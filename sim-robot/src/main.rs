@@ -130,6 +130,10 @@ struct Args {
     /// Drop an authenticated controller that sent nothing for this long, ms.
     #[arg(long, default_value_t = 1000)]
     silence_timeout_ms: u64,
+    /// Close a connection that has not completed its handshake (Hello, then Auth) within this
+    /// long, ms; other connections are served meanwhile.
+    #[arg(long, default_value_t = 2000)]
+    handshake_timeout_ms: u64,
     /// Ignore a command whose send time is further than this from the robot's clock, ms.
     #[arg(long, default_value_t = 250)]
     accept_window_ms: u64,
@@ -173,6 +177,7 @@ fn main() -> anyhow::Result<()> {
     };
     let mut cfg = SimConfig::with_texture(texture, key);
     cfg.silence_timeout_ms = args.silence_timeout_ms.max(1);
+    cfg.handshake_timeout_ms = args.handshake_timeout_ms.max(1);
     cfg.accept_window_ms = args.accept_window_ms;
     anyhow::ensure!(
         args.clock_offset_s.is_finite() && args.clock_offset_s.abs() <= 86_400.0,

@@ -168,20 +168,22 @@ fn sim_robot_with_key_a_refuses_a_daemon_with_key_b_and_accepts_key_a() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// sim-robot with a silence timeout of [`SILENCE_MS`], and a daemon config for it (operator
-/// start, so nothing moves).
-fn robot_and_config(name: &str) -> (std::path::PathBuf, SimRobot, std::path::PathBuf) {
+/// sim-robot started with `sim_args`, and a daemon config for it (operator start, so nothing
+/// moves).
+fn robot_and_config(
+    name: &str,
+    sim_args: &[&str],
+) -> (std::path::PathBuf, SimRobot, std::path::PathBuf) {
     let dir = temp_dir(name);
     let taught = teach(&dir, TEACH_S, taught_pose);
-    let sim = SimRobot::start_with(
-        &KEY,
-        &dir.join("pose.csv"),
-        "127.0.0.1:0",
-        &["--silence-timeout-ms", &SILENCE_MS.to_string()],
-    );
+    let sim = SimRobot::start_with(&KEY, &dir.join("pose.csv"), "127.0.0.1:0", sim_args);
     let config = write_config(&dir, &taught, &sim.addr, "start = \"command\"", "");
     (dir, sim, config)
 }
+
+/// sim-robot's handshake timeout in `an_attacker_connecting_first_does_not_keep_the_daemon_out`,
+/// ms: the daemon must be served within half of it.
+const STALLED_HANDSHAKE_MS: u64 = 20_000;
 
 /// sim-robot's silence timeout in these tests, ms: long enough that the daemon, started right
 /// after the silent controller authenticated, connects while that one still holds control
@@ -190,7 +192,10 @@ const SILENCE_MS: u64 = 1500;
 
 #[test]
 fn a_half_open_controller_keeps_the_daemon_out_only_for_the_silence_timeout() {
-    let (dir, sim, config) = robot_and_config("key-half-open");
+    let (dir, sim, config) = robot_and_config(
+        "key-half-open",
+        &["--silence-timeout-ms", &SILENCE_MS.to_string()],
+    );
     // A controller with the key that authenticates and then goes silent without closing (a
     // crashed daemon's half-open socket).
     let mut old = wire::Peer::connect(&sim.addr);
@@ -221,7 +226,12 @@ fn a_half_open_controller_keeps_the_daemon_out_only_for_the_silence_timeout() {
 
 #[test]
 fn an_attacker_connecting_first_does_not_keep_the_daemon_out() {
-    let (dir, sim, config) = robot_and_config("key-attacker-first");
+    // The stalled handshakes below would hold a robot that serves one connection at a time for
+    // this long each, far beyond the daemon's start-up even on a loaded machine.
+    let (dir, sim, config) = robot_and_config(
+        "key-attacker-first",
+        &["--handshake-timeout-ms", &STALLED_HANDSHAKE_MS.to_string()],
+    );
     // Stalled handshakes (a Hello without Auth, a partial header) and a wrong-key controller.
     let mut stalled = std::net::TcpStream::connect(&sim.addr).unwrap();
     let mut hello = Vec::new();
@@ -247,9 +257,10 @@ fn an_attacker_connecting_first_does_not_keep_the_daemon_out() {
     let t0 = std::time::Instant::now();
     let run = VservoRun::start(&dir, &config, &[]);
     assert!(
-        wait_until(Duration::from_secs(3), || run.status()["link"]["up"]
+        wait_until(Duration::from_millis(STALLED_HANDSHAKE_MS / 2), || run
+            .status()["link"]["up"]
             == true),
-        "the daemon is served at once: {}",
+        "the daemon is served while the stalled handshakes last: {}",
         run.stderr()
     );
     assert_eq!(run.status()["link"]["connects"], 1);
