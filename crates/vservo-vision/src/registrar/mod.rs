@@ -665,6 +665,8 @@ impl Registrar {
     /// 1/κ, in place of the log-polar estimate of Steps 1-3 and the θ + π candidate. The
     /// translation still comes from Step 4's POC, so [`Registration::peak`] means what it
     /// means for [`Registrar::register`]; [`Registration::rotation_peak`] is 0 (no Step 3).
+    /// A prior whose rotation and scale move the corners by less than [`NEAR_IDENTITY_PX`]
+    /// leaves the current image unwarped for Step 4.
     ///
     /// When that result's confidence is below [`Config::candidate_confidence`] (the prior was
     /// wrong, the view changed), the frame is registered from scratch by
