@@ -212,6 +212,9 @@ fn bench_json_reports_the_three_stages() {
     // The same registration after a camera period asleep: the same work, never less than a POC.
     let idle = v["register_near_idle_us"].as_f64().unwrap();
     assert!(idle > poc, "{v}");
+    // A tracking loop's pair: Step 4 without its warp, still a POC and a refinement.
+    let track = v["register_track_us"].as_f64().unwrap();
+    assert!(track > poc, "{v}");
     // The real-input transform registration runs: about half the complex one, below a POC.
     let real_fft = v["real_fft_us"].as_f64().unwrap();
     assert!(real_fft > 0.0 && real_fft < poc, "{v}");

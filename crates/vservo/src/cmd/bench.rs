@@ -13,11 +13,13 @@ pub struct Args {
     #[arg(long, default_value_t = 256, value_parser = super::int_in(32usize, 4096))]
     pub size: usize,
     /// Print one JSON object {"size","fft_us","real_fft_us","poc_us","register_us",
-    /// "register_near_us","register_near_idle_us"}: `fft_us` is the yardstick (complex f32
-    /// 2-D FFT, natural order), `real_fft_us` the real-input transform registration runs,
-    /// `register_near_us` the registration of the same pair from a prior a frame away
-    /// (tracking, `register_near`), back to back; `register_near_idle_us` the same, each run
-    /// after a camera period (125 ms) asleep, as the daemon's vision thread runs it.
+    /// "register_near_us","register_near_idle_us","register_track_us"}: `fft_us` is the
+    /// yardstick (complex f32 2-D FFT, natural order), `real_fft_us` the real-input transform
+    /// registration runs, `register_near_us` the registration of the same pair from a prior a
+    /// frame away (tracking, `register_near`), back to back; `register_near_idle_us` the same,
+    /// each run after a camera period (125 ms) asleep, as the daemon's vision thread runs it;
+    /// `register_track_us` a tracking loop's pair (0.1° and 0.1 % of rotation and scale, the
+    /// prior 1 % of N off), whose Step 4 needs no warp (`vservo_vision::NEAR_IDENTITY_PX`).
     #[arg(long)]
     pub json: bool,
 }
@@ -118,6 +120,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             failed = Some(e);
         }
     });
+    // A tracking loop's pair: the daemon's prior is its last tracking error.
+    let tracked = sinusoid_view(
+        n,
+        (0.012 * n as f64, -0.009 * n as f64),
+        1.001,
+        0.1f64.to_radians(),
+    );
+    let tracked = ImageView::new(n, n, &tracked)?;
+    let track_prior = reg.register(&tracked).map(|r| {
+        let f = r.feature;
+        vservo_vision::Feature::new(
+            f.xi_x() + 0.01 * n as f64,
+            f.xi_y() - 0.005 * n as f64,
+            f.inv_kappa(),
+            f.theta(),
+        )
+    });
+    let track_prior = track_prior.context("registration failed on the benchmark images")?;
+    let register_track_us = median_us(|| {
+        if let Err(e) = reg.register_near(std::hint::black_box(&tracked), &track_prior) {
+            failed = Some(e);
+        }
+    });
     if let Some(e) = failed {
         return Err(e).context("registration failed on the benchmark images");
     }
@@ -130,6 +155,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "register_us": register_us,
             "register_near_us": register_near_us,
             "register_near_idle_us": register_near_idle_us,
+            "register_track_us": register_track_us,
         });
         println!("{obj}");
     } else {
@@ -155,6 +181,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "  the same, after {:.0} ms idle      {register_near_idle_us:>9.1} us  ({:.2} FFT-times)",
             idle().as_secs_f64() * 1e3,
             register_near_idle_us / fft_us
+        );
+        println!(
+            "  a tracking loop's registration  {register_track_us:>9.1} us  ({:.2} FFT-times)",
+            register_track_us / fft_us
         );
     }
     Ok(())
