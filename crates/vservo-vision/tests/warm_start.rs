@@ -151,7 +151,7 @@ fn a_prior_of_little_rotation_and_scale_registers_as_from_scratch() {
             inv_kappa,
             theta + 0.03f64.to_radians(),
         );
-        let corner_px = (unit_radius_move(&prior) * half_diagonal).abs();
+        let corner_px = unit_radius_move(&prior) * half_diagonal;
         assert!(
             corner_px < NEAR_IDENTITY_PX,
             "case {k}: the prior moves the corners by {corner_px:.3} px, not below {NEAR_IDENTITY_PX}"

@@ -69,6 +69,27 @@ fn timed_median_us(runs: usize, mut before: impl FnMut(), mut f: impl FnMut()) -
     times[times.len() / 2]
 }
 
+/// A prior for `register_near` of `img`: its registration moved by 1 % of N in ξx, −0.5 % in
+/// ξy, times `kappa_factor` in 1/κ and by `dtheta` (rad) in θ.
+fn prior_off(
+    reg: &mut Registrar,
+    img: &ImageView<'_>,
+    kappa_factor: f64,
+    dtheta: f64,
+) -> anyhow::Result<vservo_vision::Feature> {
+    let n = reg.config().width as f64;
+    let f = reg
+        .register(img)
+        .context("registration failed on the benchmark images")?
+        .feature;
+    Ok(vservo_vision::Feature::new(
+        f.xi_x() + 0.01 * n,
+        f.xi_y() - 0.005 * n,
+        f.inv_kappa() * kappa_factor,
+        f.theta() + dtheta,
+    ))
+}
+
 /// Runs `vservo bench`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let n = args.size;
@@ -100,16 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     });
     // The previous frame's result a frame away: 1 % of N, 0.5 % in 1/κ, 0.5° in θ.
-    let prior = reg.register(&similar).map(|r| {
-        let f = r.feature;
-        vservo_vision::Feature::new(
-            f.xi_x() + 0.01 * n as f64,
-            f.xi_y() - 0.005 * n as f64,
-            f.inv_kappa() * 1.005,
-            f.theta() + 0.5f64.to_radians(),
-        )
-    });
-    let prior = prior.context("registration failed on the benchmark images")?;
+    let prior = prior_off(&mut reg, &similar, 1.005, 0.5f64.to_radians())?;
     let register_near_us = median_us(|| {
         if let Err(e) = reg.register_near(std::hint::black_box(&similar), &prior) {
             failed = Some(e);
@@ -128,16 +140,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         0.1f64.to_radians(),
     );
     let tracked = ImageView::new(n, n, &tracked)?;
-    let track_prior = reg.register(&tracked).map(|r| {
-        let f = r.feature;
-        vservo_vision::Feature::new(
-            f.xi_x() + 0.01 * n as f64,
-            f.xi_y() - 0.005 * n as f64,
-            f.inv_kappa(),
-            f.theta(),
-        )
-    });
-    let track_prior = track_prior.context("registration failed on the benchmark images")?;
+    let track_prior = prior_off(&mut reg, &tracked, 1.0, 0.0)?;
     let register_track_us = median_us(|| {
         if let Err(e) = reg.register_near(std::hint::black_box(&tracked), &track_prior) {
             failed = Some(e);
