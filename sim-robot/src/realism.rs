@@ -86,7 +86,7 @@ impl Nuisances {
 
     /// The poses the exposure averages: `pose` moved by `velocity` over `[−e/2, e/2]`, as
     /// many as the smear needs (one per half pixel at `focal_px`, at most
-    /// [`MAX_BLUR_SAMPLES`]); just `pose` without an exposure or a motion.
+    /// `MAX_BLUR_SAMPLES`, 9); just `pose` without an exposure or a motion.
     pub fn exposure_poses(
         &self,
         pose: &Pose,

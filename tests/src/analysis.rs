@@ -40,7 +40,7 @@ pub fn pose_miss(pose: [f64; 4], goal: &Pose) -> [f64; 4] {
     ]
 }
 
-/// RMS and largest absolute error per component (ξx, ξy [px], 1/κ [1], θ [rad]).
+/// RMS and largest absolute error per component (ξx, ξy \[px\], 1/κ \[1\], θ \[rad\]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Stats {
     /// Root mean square per component.

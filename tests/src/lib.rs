@@ -6,7 +6,7 @@
 //!   [`VservoRun`] and [`ctl`]: `vservo run` as a
 //!   child process and `vservo ctl` against it; [`wire::Peer`]: a blocking peer speaking the
 //!   wire format (a fake robot PC or a raw controller);
-//! - [`teach`]: a teaching video rendered with sim-robot's camera model and its reference
+//! - [`teach()`]: a teaching video rendered with sim-robot's camera model and its reference
 //!   extracted with vservo-reference; [`hold_reference`], and the daemon configurations the
 //!   tests run ([`fault_config`], [`write_config`]);
 //! - [`model`]: a reference computed from a motion and a robot model whose limits never act, for

@@ -54,7 +54,7 @@ impl Controller {
 
     /// Sends `request` to the control thread and returns its number (see
     /// [`Controller::wait_applied`]); `None` when the control thread is gone or
-    /// [`QUEUE`] requests are already waiting.
+    /// `QUEUE` (64) requests are already waiting.
     pub fn send(&self, request: Request) -> Option<u64> {
         let mut last = self.last_id.lock().unwrap_or_else(PoisonError::into_inner);
         let id = *last + 1;

@@ -21,9 +21,9 @@
 //! peak for N frames, `LinkDown` on link loss, and every resumption needs a new start. The
 //! service layer is here too, for the `vservo run` binary to wire up: the `vservo ctl` socket
 //! ([`ctl`]), the systemd notify protocol ([`notify`]); signal handling and the panic hook are
-//! the binary's. Hooks for other embedders: [`DaemonHandle::start`], [`DaemonHandle::halt`],
-//! [`DaemonHandle::stop`], [`DaemonHandle::controller`], [`DaemonHandle::wait_ready`] and
-//! [`Options::on_tick`].
+//! the binary's. Hooks for other embedders: [`Daemon::start`], [`Controller::start`],
+//! [`Controller::halt`] and [`Controller::stop`] (through [`DaemonHandle::controller`]),
+//! [`DaemonHandle::wait_ready`] and [`Options::on_tick`].
 //!
 //! The control core is pure (no clock, no threads), so it can be driven in simulated time:
 //!

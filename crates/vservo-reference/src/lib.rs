@@ -15,7 +15,7 @@
 //!   in the key frame's axes (what each rule buys, measured: `docs/measurements.md`);
 //! - differentiates and smooths dξ/dt ([`smooth`], [`Filter`]): the paper's causal 10-point
 //!   moving average (lag 0.625 s at 8 fps) or zero-phase centred / Savitzky-Golay filters;
-//! - stores and evaluates the result ([`Reference`], file format in [`file`]) without
+//! - stores and evaluates the result ([`Reference`], file format in [`file`](mod@file)) without
 //!   allocating on the daemon's control tick.
 //!
 //! What it does not: no plotting, progress display or command line (the `vservo extract`

@@ -21,7 +21,7 @@ pub enum State {
     /// The robot link is down: nothing can be commanded.
     LinkDown = 3,
     /// Stopped: for good after a stop request or the end of the reference, or halted until a
-    /// new start ([`ControlCore::halt`]).
+    /// new start ([`ControlCore::halt`](super::ControlCore::halt)).
     Stopped = 4,
 }
 

@@ -49,8 +49,8 @@
 //! Nothing here allocates per frame ([`VisionStep::process`]).
 //!
 //! # The vision thread
-//! [`spawn`] runs the step on its own thread: it waits for the newest camera frame
-//! ([`FrameSink`]), registers it at the reference time the control thread's clock gives
+//! `spawn` runs the step on its own thread: it waits for the newest camera frame
+//! ([`FrameSink`](crate::camera::FrameSink)), registers it at the reference time the control thread's clock gives
 //! ([`VisionShared::t0_us`]), publishes the [`Measurement`] (newest wins) and prepares the next
 //! reference frame, and with the live web view on, its copies of the frame and the reference
 //! frame for the view ([`ViewBoard`]).

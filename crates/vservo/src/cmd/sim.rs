@@ -45,7 +45,7 @@ pub struct Args {
     /// Output directory for plots, CSV and summary.json (created if missing).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Scenario parameters (TOML); default: the shipped config/<scenario>.toml.
+    /// Scenario parameters (TOML); default: the shipped config/SCENARIO.toml.
     #[arg(long)]
     pub config: Option<PathBuf>,
 }

@@ -30,7 +30,7 @@ impl Trajectory {
         }
     }
 
-    /// The pose at time `t` [s] of a motion that starts at `key`.
+    /// The pose at time `t` \[s\] of a motion that starts at `key`.
     #[must_use]
     pub fn pose(self, key: &Pose, t: f64) -> Pose {
         let (dx, dy, dz, dth) = match self {

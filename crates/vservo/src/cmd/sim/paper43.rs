@@ -51,19 +51,19 @@ pub struct Config {
     pub initial_pose: [f64; 4],
     /// Key-frame pose X0 = reference pose at t = 0 [m, m, m, rad].
     pub key_pose: [f64; 4],
-    /// Spiral radius R [m].
+    /// Spiral radius R \[m\].
     pub spiral_radius_m: f64,
-    /// Spiral period 2π/ω [s].
+    /// Spiral period 2π/ω \[s\].
     pub spiral_period_s: f64,
-    /// dZ_ref/dt [m/s].
+    /// dZ_ref/dt \[m/s\].
     pub spiral_z_rate_m_per_s: f64,
-    /// Feedback gain λ [1/s].
+    /// Feedback gain λ \[1/s\].
     pub gain_lambda: f64,
-    /// Sampling time [s].
+    /// Sampling time \[s\].
     pub step_s: f64,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub duration_s: f64,
-    /// Focal length f [px].
+    /// Focal length f \[px\].
     pub focal_length_px: f64,
     /// Point features of the conventional method, normalised coordinates at the key pose.
     pub conventional_points: [[f64; 2]; POINTS],

@@ -33,21 +33,21 @@ pub const DEFAULT_CONFIG: &str = include_str!(concat!(
 pub struct Config {
     /// Key-frame pose [m, m, m, rad]; its Z is the true Z0.
     pub key_pose: [f64; 4],
-    /// Circle radius [m].
+    /// Circle radius \[m\].
     pub circle_radius_m: f64,
-    /// Circle period [s].
+    /// Circle period \[s\].
     pub circle_period_s: f64,
-    /// Climb rate [m/s].
+    /// Climb rate \[m/s\].
     pub z_rate_m_per_s: f64,
-    /// Yaw swing amplitude [rad].
+    /// Yaw swing amplitude \[rad\].
     pub yaw_amplitude_rad: f64,
-    /// Camera sampling period [s].
+    /// Camera sampling period \[s\].
     pub frame_period_s: f64,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub duration_s: f64,
-    /// Square image side [px].
+    /// Square image side \[px\].
     pub image_size_px: usize,
-    /// Focal length [px].
+    /// Focal length \[px\].
     pub focal_length_px: f64,
     /// Supersampling per axis.
     pub supersample: usize,
@@ -59,9 +59,9 @@ pub struct Config {
     pub noise_seed: u64,
     /// Minimum POC peak for a registration to be used.
     pub min_peak: f64,
-    /// Initial Z0 guess [m].
+    /// Initial Z0 guess \[m\].
     pub z0_guess_m: f64,
-    /// Initial Z0 std [m].
+    /// Initial Z0 std \[m\].
     pub z0_guess_std_m: f64,
     /// Whether the Kalman filter is given the true Θ0.
     pub theta0_known: bool,
@@ -71,11 +71,11 @@ pub struct Config {
     pub forgetting_rho: f64,
     /// Kalman process noise [1/m per frame].
     pub kalman_process_std_inv_m: f64,
-    /// Kalman scale-channel noise [1].
+    /// Kalman scale-channel noise \[1\].
     pub kalman_scale_std: f64,
-    /// Kalman translation-channel noise [px].
+    /// Kalman translation-channel noise \[px\].
     pub kalman_translation_std_px: f64,
-    /// Relative settle band [1].
+    /// Relative settle band \[1\].
     pub settle_band: f64,
 }
 
@@ -119,12 +119,12 @@ impl Config {
 /// Result of one estimator, as in `summary.json`.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct EstimatorStats {
-    /// Final estimate of Z0 [m].
+    /// Final estimate of Z0 \[m\].
     #[serde(rename = "final")]
     final_m: f64,
-    /// Final relative error [1].
+    /// Final relative error \[1\].
     final_rel_err: f64,
-    /// Settle time [s], `null` if it never settles within the band.
+    /// Settle time \[s\], `null` if it never settles within the band.
     settle_s: Option<f64>,
 }
 
