@@ -135,12 +135,18 @@ fn a_prior_of_little_rotation_and_scale_registers_as_from_scratch() {
     reg.set_key(&ImageView::new(N, N, &key).expect("view"))
         .expect("key");
     let half_diagonal = 0.5 * (N as f64).hypot(N as f64);
-    // (ξ, 1/κ, θ) of the current image; the prior is 0.8 px and a little rotation off.
+    // (ξ, 1/κ, θ) of the current image; the prior is 0.8 px and a little rotation off. The
+    // first four move the corners by 0.05-0.36 px, the last four by 0.80-0.92 px (a tracking
+    // error's rotation and scale settle at either, run by run).
     let cases = [
         ((3.2, -1.7), 1.0, 0.15f64.to_radians()),
         ((-6.4, 2.9), 1.004, 0.0),
         ((0.6, 4.1), 0.998, -0.1f64.to_radians()),
         ((-2.5, -5.3), 1.0, 0.0),
+        ((3.2, -1.7), 1.0, 0.55f64.to_radians()),
+        ((-6.4, 2.9), 1.009, 0.0),
+        ((0.6, 4.1), 0.994, -0.4f64.to_radians()),
+        ((-2.5, -5.3), 1.005, 0.45f64.to_radians()),
     ];
     for (k, &(xi, inv_kappa, theta)) in cases.iter().enumerate() {
         let cur = render(&tex, N, N, xi, inv_kappa, theta, 1.0, 2 + k as u64);

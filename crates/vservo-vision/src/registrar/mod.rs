@@ -46,13 +46,15 @@ pub const MASK_TAPER_PX: usize = 8;
 /// [`Registrar::register_near`] leaves the current image as it is for Step 4 (a copy in
 /// place of a bilinear warp) when the prior's rotation and scale move the view's corners by
 /// less than this, px; the refinement starts from the prior's rotation and scale all the same.
-/// Step 4 needs them undone only well enough for the translation POC to find its peak, and
-/// [`Registrar::register`] undoes them from its log-polar estimate, whose cells are 0.70° and
-/// 3 % of scale (at a tenth of a cell, 0.22 px and 0.55 px at a 256² view's corners). Why: a
-/// tracking loop's prior is its last tracking error, a fraction of a pixel at the corners (the
-/// daemon's median 0.26 px against sim-robot), and the warp was ~230 µs of its ~1.6 ms
-/// registration (issue 16).
-pub const NEAR_IDENTITY_PX: f64 = 0.5;
+/// Step 4 needs them undone only well enough for the translation POC to find its peak.
+/// Measured on rendered pairs (issue 16, session 19): at 1 px at the corners of a 256² view the
+/// unwarped Step 4's peak is 0.93-0.99 of the exactly warped one's and 0.96-1.0 of
+/// [`Registrar::register`]'s (which undoes its own log-polar estimate, cells of 0.70° and 3 %
+/// of scale), and the refined result is the same to 1e-4 px; at 2 px the peak falls to ~0.8.
+/// Why: a tracking loop's prior is its last tracking error, whose rotation and scale settle,
+/// run by run, below 0.5 px or at 0.5-1 px (the daemon against sim-robot); there the warp took
+/// ~510 µs of a ~2.8 ms registration, the copy ~40 µs.
+pub const NEAR_IDENTITY_PX: f64 = 1.0;
 
 /// The pixel spacing at which [`Config::zoom_in_pass`] samples the current image.
 const ZOOM_IN_SPACING: f64 = 2.0;
