@@ -19,9 +19,9 @@ type Start = (Peak, f64, f64);
 impl Registrar {
     /// Step 4 and the refinement from one log-polar peak; `self.cur` holds the current image.
     ///
-    /// Below [`Config::candidate_confidence`](crate::Config::candidate_confidence) the other θ of Step 4 and the other side of the
-    /// periodic translation surface (a shift beyond N/4 px may be its alias N − shift) are
-    /// refined too, and the most confident result wins.
+    /// Below [`Config::candidate_confidence`](crate::Config::candidate_confidence) the other θ
+    /// of Step 4 and the other side of the periodic translation surface (a shift beyond N/4 px
+    /// may be its alias N − shift) are refined too, and the most confident result wins.
     pub(super) fn register_candidate(&mut self, lp_peak: Peak) -> Registration {
         let (first, second) = self.undo_rotation_scale(lp_peak);
         let mut best = self.refine_from(lp_peak, first);
