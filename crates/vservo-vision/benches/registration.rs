@@ -67,6 +67,20 @@ fn stages(c: &mut Criterion) {
                 .expect("register_near")
         })
     });
+    // The daemon's other settled tracking error: 0.19° (0.60 px at the corners, still below
+    // NEAR_IDENTITY_PX), the prior 1 px off.
+    let settled = sinusoid_view(N, (3.1, -2.2), 1.0, 0.19f64.to_radians());
+    let settled = ImageView::new(N, N, &settled).expect("view");
+    let settled_prior = {
+        let f = reg.register(&settled).expect("register").feature;
+        vservo_vision::Feature::new(f.xi_x() + 1.0, f.xi_y() - 0.5, f.inv_kappa(), f.theta())
+    };
+    c.bench_function("register_near_256_settled", |b| {
+        b.iter(|| {
+            reg.register_near(black_box(&settled), black_box(&settled_prior))
+                .expect("register_near")
+        })
+    });
     // The refinement on its whole sample grid (Config::refine_gradient_fraction = 1), against
     // the default strongest half of each block in the same run.
     let mut cfg = Config::new(N, N);
