@@ -57,10 +57,7 @@ fn stages(c: &mut Criterion) {
     // below NEAR_IDENTITY_PX: Step 4 without its warp), the prior 1 px off.
     let small = sinusoid_view(N, (3.1, -2.2), 1.001, 0.1f64.to_radians());
     let small = ImageView::new(N, N, &small).expect("view");
-    let small_prior = {
-        let f = reg.register(&small).expect("register").feature;
-        vservo_vision::Feature::new(f.xi_x() + 1.0, f.xi_y() - 0.5, f.inv_kappa(), f.theta())
-    };
+    let small_prior = prior_off(&mut reg, &small);
     c.bench_function("register_near_256_small_motion", |b| {
         b.iter(|| {
             reg.register_near(black_box(&small), black_box(&small_prior))
@@ -71,10 +68,7 @@ fn stages(c: &mut Criterion) {
     // NEAR_IDENTITY_PX), the prior 1 px off.
     let settled = sinusoid_view(N, (3.1, -2.2), 1.0, 0.19f64.to_radians());
     let settled = ImageView::new(N, N, &settled).expect("view");
-    let settled_prior = {
-        let f = reg.register(&settled).expect("register").feature;
-        vservo_vision::Feature::new(f.xi_x() + 1.0, f.xi_y() - 0.5, f.inv_kappa(), f.theta())
-    };
+    let settled_prior = prior_off(&mut reg, &settled);
     c.bench_function("register_near_256_settled", |b| {
         b.iter(|| {
             reg.register_near(black_box(&settled), black_box(&settled_prior))
@@ -108,6 +102,13 @@ fn stages(c: &mut Criterion) {
     c.bench_function("register_poc_only_256", |b| {
         b.iter(|| poc_only.register(black_box(&similar)).expect("register"))
     });
+}
+
+/// A tracking loop's prior for `img`: its registration's rotation and scale, the translation
+/// 1.1 px off.
+fn prior_off(reg: &mut Registrar, img: &ImageView<'_>) -> vservo_vision::Feature {
+    let f = reg.register(img).expect("register").feature;
+    vservo_vision::Feature::new(f.xi_x() + 1.0, f.xi_y() - 0.5, f.inv_kappa(), f.theta())
 }
 
 criterion_group! {
