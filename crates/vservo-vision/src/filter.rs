@@ -283,6 +283,7 @@ fn local_mean_at_half(
 /// 2·h2` pixels it averaged (`out`): pixel `2i` sits a quarter of a half pixel before half
 /// pixel `i`, `2i + 1` a quarter after (weights 1/4 and 3/4), the border clamped. `row` is
 /// scratch of `w2`.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn upsample_bilinear(half: &[f32], (w2, h2): (usize, usize), out: &mut [f32], row: &mut [f32]) {
     let w = 2 * w2;
     for y in 0..2 * h2 {
@@ -307,6 +308,7 @@ fn upsample_bilinear(half: &[f32], (w2, h2): (usize, usize), out: &mut [f32], ro
 }
 
 /// One extended-box pass (zeros beyond the border) of a line `src` into `dst`.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
     let n = src.len();
     let norm = 1.0 / ((2 * r + 1) as f32 + 2.0 * alpha);
@@ -343,6 +345,7 @@ fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
 /// `img`, in place; `tmp` (`w·h`) and `acc` (`max(w, h)`) are scratch. A box of radius 0
 /// (three taps: the refinement's low-pass up to σ = √2 px) is applied directly along both
 /// axes ([`three_tap_passes`]), wider ones as running sums ([`box3`]).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn blur3(
     img: &mut [f32],
     tmp: &mut [f32],
@@ -363,6 +366,7 @@ fn blur3(
 /// three along the rows, each a direct three-tap sum (no serial chain along a row, so no
 /// transposes; the same sums up to rounding). Measured at 256² (issue 16): the band-pass of
 /// σ = 8 and 1 px 300 → 210 µs.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn three_tap_passes(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, alpha: f32) {
     let norm = 1.0 / (1.0 + 2.0 * alpha);
     let (a, c) = (alpha * norm, norm);
@@ -449,6 +453,7 @@ fn box3(
 
 /// One extended-box pass (zeros beyond the border) down the columns of the `w x h` image
 /// `src` into `dst`, as running sums of whole rows in `acc`.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn column_pass(
     src: &[f32],
     dst: &mut [f32],

@@ -197,6 +197,7 @@ pub(crate) struct RefinedH {
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn refine_homography(
     level: &KeyLevel,
     cur: &[f32],
@@ -440,6 +441,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn sample_grid(
     level: &KeyLevel,
     cur: &[f32],
@@ -655,6 +657,7 @@ pub(crate) fn rigid_tilt(hm: &Homography, w: usize, h: usize, f: f64) -> Option<
 ///
 /// With `radial`, the key pixels are `U⁻¹(H⁻¹·U(p))` ([`Radial`]): the similarity of the whole
 /// estimated mapping, as the realism bank's truth is the similarity of the true one.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn similarity_of(
     hm: &Homography,
     radial: Option<Radial>,

@@ -14,6 +14,16 @@
 //! [`Registrar::register_near`] starts from a nearby frame's result: its θ and 1/κ replace the
 //! log-polar estimate, and a result that is not confident is registered from scratch.
 //!
+//! Speed: the per-frame loops (the refinement's sampling and normal equations, the band-pass,
+//! the cross-power spectrum, the windows, the similarity fit of the homography) are compiled
+//! twice, for the baseline x86-64 and for AVX2 with FMA, and the build the CPU supports is
+//! picked at run time (`multiversion`, one atomic load per call). The source is one, and Rust
+//! never fuses a multiply and an add on its own, so both builds compute the same numbers; the
+//! AVX2 one runs the vector loops twice as wide (issue 16: a tracking registration −8 to −10 %).
+//! The gathers (the bilinear warp, the bicubic samples) stay scalar: LLVM emits vector gathers
+//! only for CPUs it tunes as having fast ones, and a warp with its positions vectorised and its
+//! gather scalar measured slower than the fixed-point loop (380 against 264 µs at 256²).
+//!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or
 //! relay/key-frame management (the reference module does that).

@@ -72,6 +72,7 @@ const LANES: usize = 8;
 /// a·b·phase`, block by block: the products are split into real and imaginary arrays so that
 /// the square roots and divisions run as vector instructions (issue 16: bin by bin they were
 /// ~8 % of a registration, bound by the latency of one scalar square root and division each).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn normalised_products<const ROTATED: bool>(
     a: &[Complex32],
     b: &[Complex32],
@@ -163,6 +164,7 @@ pub(crate) fn find_peak(r: &[f32], w: usize, h: usize) -> Peak {
     clippy::float_cmp,
     reason = "looks for the element that is exactly the maximum found"
 )]
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn argmax(r: &[f32]) -> usize {
     const L: usize = 8;
     let mut lanes = [f32::NEG_INFINITY; L];

@@ -361,6 +361,7 @@ pub(crate) struct Quality {
 /// Why blocks: a pattern fixed in the view (a gripper, vignetting) or one bright occluder can
 /// dominate the variance of the whole overlap and correlate at a wrong warp; the median block
 /// asks that most of the view agrees.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn quality(
     level: &KeyLevel,
     cur: &[f32],
@@ -443,6 +444,7 @@ pub(crate) fn grid_bounds(w: usize, h: usize, margin: (usize, usize)) -> (usize,
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn sample(
     level: &KeyLevel,
     cur: &[f32],
@@ -564,6 +566,7 @@ pub(crate) fn weight(robust: Robust, e: f32, sigma: f32) -> f32 {
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn refine(
     level: &KeyLevel,
     cur: &[f32],
@@ -800,6 +803,7 @@ pub(crate) fn solve<const N: usize, const M: usize>(
 }
 
 /// 2x2 box average of a `w x h` image into `(w/2) x (h/2)`.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn half(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
     let (w2, h2) = (w / 2, h / 2);
     for (y, out) in dst.chunks_exact_mut(w2).take(h2).enumerate() {
