@@ -156,17 +156,10 @@ impl HighPass {
         blur3(img, &mut self.tmp, &mut self.acc, w, h, r, alpha);
         if weighted {
             blur3(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
-            for (d, &c) in img.iter_mut().zip(&self.den) {
-                *d = if c > 1e-3 { *d / c } else { 0.0 };
-            }
+            divide_by_weight(img, &self.den);
         } else {
             self.profiles(r, alpha);
-            for (y, row) in img.chunks_exact_mut(w).enumerate() {
-                let py = self.prof_y[y];
-                for (d, &px) in row.iter_mut().zip(&self.prof_x) {
-                    *d /= px * py;
-                }
-            }
+            divide_by_profiles(img, &self.prof_x, &self.prof_y);
         }
     }
 
@@ -303,6 +296,24 @@ fn upsample_bilinear(half: &[f32], (w2, h2): (usize, usize), out: &mut [f32], ro
         for (i, p) in pairs.iter_mut().enumerate().skip(1) {
             let (l, c, r) = (row[i - 1], row[i], row[(i + 1).min(w2 - 1)]);
             *p = [0.25 * l + 0.75 * c, 0.75 * c + 0.25 * r];
+        }
+    }
+}
+
+/// `img /= den` where `den` is above 1e-3, 0 elsewhere ([`HighPass::normalised_blur`]).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn divide_by_weight(img: &mut [f32], den: &[f32]) {
+    for (d, &c) in img.iter_mut().zip(den) {
+        *d = if c > 1e-3 { *d / c } else { 0.0 };
+    }
+}
+
+/// `img(x, y) /= prof_x(x)·prof_y(y)` ([`HighPass::normalised_blur`]).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn divide_by_profiles(img: &mut [f32], prof_x: &[f32], prof_y: &[f32]) {
+    for (row, &py) in img.chunks_exact_mut(prof_x.len()).zip(prof_y) {
+        for (d, &px) in row.iter_mut().zip(prof_x) {
+            *d /= px * py;
         }
     }
 }

@@ -845,14 +845,7 @@ impl Registrar {
         for y in 0..self.h {
             let row = img.row(y);
             let out = &mut self.cur[y * self.w..(y + 1) * self.w];
-            // Per row in u32 (vectorises): a row of MAX_SIZE pixels sums to at most
-            // 255² · 16384 < 2³².
-            let (mut rs, mut rs2) = (0u32, 0u32);
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o = f32::from(v);
-                rs += u32::from(v);
-                rs2 += u32::from(v) * u32::from(v);
-            }
+            let (rs, rs2) = load_row(row, out);
             s += u64::from(rs);
             s2 += u64::from(rs2);
         }
@@ -953,6 +946,19 @@ impl Registrar {
             );
         }
     }
+}
+
+/// `out = row` as f32, and the row's sum and sum of squares, in u32 (the loop vectorises): a
+/// row of [`MAX_SIZE`] pixels sums to at most 255² · 16384 < 2³².
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn load_row(row: &[u8], out: &mut [f32]) -> (u32, u32) {
+    let (mut rs, mut rs2) = (0u32, 0u32);
+    for (o, &v) in out.iter_mut().zip(row) {
+        *o = f32::from(v);
+        rs += u32::from(v);
+        rs2 += u32::from(v) * u32::from(v);
+    }
+    (rs, rs2)
 }
 
 /// Whether candidate `r` is kept over `best`: the more confident one; while both are below

@@ -131,6 +131,7 @@ pub(super) fn window_into(img: &[f32], mask: Option<&[bool]>, window: &[f32], ou
 
 /// [`window_into`] without a mask under the separable window `wx[x]·wy[y]` (`img` row-major,
 /// `wx.len()` wide), without forming the 2-D window.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(super) fn window_separable_into(img: &[f32], wx: &[f32], wy: &[f32], out: &mut [f32]) {
     let w = wx.len();
     let mut s = 0.0f64;
