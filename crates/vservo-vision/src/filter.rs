@@ -416,8 +416,9 @@ fn three_tap_passes(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, alpha:
     // The sixth pass wrote `img`.
 }
 
-/// `out[x] = c·row[x] + a·(row[x − 1] + row[x + 1])`, zeros beyond the ends.
-#[inline]
+/// `out[x] = c·row[x] + a·(row[x − 1] + row[x + 1])`, zeros beyond the ends. Inlined always
+/// into [`three_tap_passes`], so that it runs in that one's AVX2 build.
+#[inline(always)]
 fn three_tap_line(row: &[f32], out: &mut [f32], a: f32, c: f32) {
     let n = row.len();
     if n == 1 {

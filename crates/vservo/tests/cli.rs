@@ -189,6 +189,22 @@ fn register_bad_input_is_one_line_and_non_zero() {
 
 #[test]
 fn bench_json_reports_the_three_stages() {
+    // The stage times are medians of wall time over up to half a second each, so a test beside
+    // this one in the same binary can load both cores for the whole of one stage (seen once in
+    // CI: `fft_us` at 3x its usual 10 µs at 64², level with the POC's 33 µs). The fields are
+    // checked on every run; their order must hold in one of three.
+    let mut last = String::new();
+    for _ in 0..3 {
+        match stage_order(&bench_json()) {
+            Ok(()) => return,
+            Err(e) => last = e,
+        }
+    }
+    panic!("the stage times are out of order in three runs; the last: {last}");
+}
+
+/// `vservo bench --size 64 --json`'s object, every field present and a number.
+fn bench_json() -> serde_json::Value {
     let out = vservo(&["bench", "--size", "64", "--json"]);
     assert!(
         out.status.success(),
@@ -197,27 +213,46 @@ fn bench_json_reports_the_three_stages() {
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     assert_eq!(v["size"].as_u64(), Some(64));
-    let (fft, poc, reg) = (
-        v["fft_us"].as_f64().unwrap(),
-        v["poc_us"].as_f64().unwrap(),
-        v["register_us"].as_f64().unwrap(),
-    );
-    assert!(fft > 0.0 && poc > fft && reg > poc, "{v}");
-    // From a prior: a Step 4 and a refinement at least, more than a translation. (Whether it
-    // is cheaper than the registration depends on the pair: at 64² the benchmark pair does
-    // not register confidently, so the prior's attempt is followed by the full registration;
-    // criterion's `register_near_256` measures the tracking case.)
-    let near = v["register_near_us"].as_f64().unwrap();
-    assert!(near > poc, "{v}");
-    // The same registration after a camera period asleep: the same work, never less than a POC.
-    let idle = v["register_near_idle_us"].as_f64().unwrap();
-    assert!(idle > poc, "{v}");
-    // A tracking loop's pair: Step 4 without its warp, still a POC and a refinement.
-    let track = v["register_track_us"].as_f64().unwrap();
-    assert!(track > poc, "{v}");
-    // The real-input transform registration runs: about half the complex one, below a POC.
-    let real_fft = v["real_fft_us"].as_f64().unwrap();
-    assert!(real_fft > 0.0 && real_fft < poc, "{v}");
+    for key in [
+        "fft_us",
+        "real_fft_us",
+        "poc_us",
+        "register_us",
+        "register_near_us",
+        "register_near_idle_us",
+        "register_track_us",
+    ] {
+        assert!(v[key].as_f64().is_some(), "{key} missing: {v}");
+    }
+    v
+}
+
+/// Whether the stage times of [`bench_json`]'s object are in the order of their work.
+fn stage_order(v: &serde_json::Value) -> Result<(), String> {
+    let t = |key: &str| v[key].as_f64().unwrap_or(f64::NAN);
+    let (fft, poc, reg) = (t("fft_us"), t("poc_us"), t("register_us"));
+    let checks = [
+        (fft > 0.0 && poc > fft && reg > poc, "fft < poc < register"),
+        // From a prior: a Step 4 and a refinement at least, more than a translation. (Whether
+        // it is cheaper than the registration depends on the pair: at 64² the benchmark pair
+        // does not register confidently, so the prior's attempt is followed by the full
+        // registration; criterion's `register_near_256` measures the tracking case.)
+        (t("register_near_us") > poc, "poc < register_near"),
+        // The same registration after a camera period asleep: the same work, never less than
+        // a POC.
+        (t("register_near_idle_us") > poc, "poc < register_near_idle"),
+        // A tracking loop's pair: Step 4 without its warp, still a POC and a refinement.
+        (t("register_track_us") > poc, "poc < register_track"),
+        // The real-input transform: about half the complex one, below a POC.
+        (
+            t("real_fft_us") > 0.0 && t("real_fft_us") < poc,
+            "0 < real_fft < poc",
+        ),
+    ];
+    match checks.iter().find(|(ok, _)| !ok) {
+        Some((_, what)) => Err(format!("not {what}: {v}")),
+        None => Ok(()),
+    }
 }
 
 /// `EX_USAGE` of sysexits.h, the exit code of a bad command line.

@@ -44,7 +44,9 @@ pub(super) fn hann_at_len(t: f64, len: f64) -> f64 {
 /// `Σ a·b` over a block or a row (at most [`crate::MAX_SIZE`] pixels of 8-bit range: each
 /// lane adds at most 2048 terms, rounding below 10⁻⁴ of the sum) in eight f32 lanes, a vector
 /// register's worth: the loop vectorises, an f64 running sum does not. The caller adds the
-/// blocks in f64.
+/// blocks in f64. Inlined always: its callers are compiled for AVX2 as well
+/// ([`crate`]'s "Speed"), and a call out of them would run the baseline build.
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f64 {
     const L: usize = 8;
     let mut s = [0.0f32; L];
@@ -58,7 +60,8 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
     s.iter().map(|&v| f64::from(v)).sum::<f64>() + tail
 }
 
-/// `Σ a` over a block, as [`dot`].
+/// `Σ a` over a block, as [`dot`] (and inlined always, as it is).
+#[inline(always)]
 fn total(a: &[f32]) -> f64 {
     const L: usize = 8;
     let mut s = [0.0f32; L];
