@@ -28,6 +28,7 @@ pub(crate) fn bilinear(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Optio
 /// it has no test per pixel and steps through fixed-point positions (issue 16: a bilinear
 /// sample with its own bounds test and float-to-integer conversions per pixel was ~12 % of a
 /// registration).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn warp_bilinear(
     src: &[f32],
     w: usize,
@@ -67,20 +68,24 @@ pub(crate) fn warp_bilinear(
         let fixed = |v: f64| (v * ONE).round() as i64;
         let (dx, dy) = (fixed(b.re), fixed(b.im));
         let (mut px, mut py) = (fixed(px0 + x0 as f64 * b.re), fixed(py0 + x0 as f64 * b.im));
-        let (xlim, ylim) = ((w as i64 - 1) << 32, (h as i64 - 1) << 32);
+        // Clamped to one unit below the last column and row: the top-left tap is then at most
+        // (w − 2, h − 2) without a test of its own, and a position on the last column (fraction
+        // 1 − 2⁻³², which rounds to 1.0 in f32) samples it exactly as before.
+        let (xlim, ylim) = (((w as i64 - 1) << 32) - 1, ((h as i64 - 1) << 32) - 1);
         for o in &mut orow[x0..x1] {
             let (qx, qy) = (px.clamp(0, xlim), py.clamp(0, ylim));
             // Wrapping: a warp of a scale beyond 2³¹ (never a registration's) gives garbage
             // positions, clamped into the image, instead of an overflow.
             px = px.wrapping_add(dx);
             py = py.wrapping_add(dy);
-            let ix = (qx >> 32).min(w as i64 - 2);
-            let iy = (qy >> 32).min(h as i64 - 2);
-            let tx = (qx - (ix << 32)) as f32 * INV_ONE;
-            let ty = (qy - (iy << 32)) as f32 * INV_ONE;
-            let k = iy as usize * w + ix as usize;
-            let top = src[k] + tx * (src[k + 1] - src[k]);
-            let bot = src[k + w] + tx * (src[k + w + 1] - src[k + w]);
+            let tx = (qx & 0xffff_ffff) as f32 * INV_ONE;
+            let ty = (qy & 0xffff_ffff) as f32 * INV_ONE;
+            let k = (qy >> 32) as usize * w + (qx >> 32) as usize;
+            // One slice for the four taps: one bounds test where four indices took four, and a
+            // register less in a loop that spilled (issue 16: −18 % per warp with the clamp).
+            let taps = &src[k..k + w + 2];
+            let top = taps[0] + tx * (taps[1] - taps[0]);
+            let bot = taps[w] + tx * (taps[w + 1] - taps[w]);
             *o = top + ty * (bot - top);
         }
     }
