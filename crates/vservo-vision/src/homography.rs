@@ -14,7 +14,7 @@ use rustfft::num_complex::Complex64;
 
 use crate::refine::{
     GridGeometry, KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, grid_bounds,
-    robust_sigma, solve, weight,
+    push_reserved, robust_sigma, solve, weight,
 };
 use crate::warp::{bicubic_inside, bicubic_inside_max};
 
@@ -522,13 +522,16 @@ fn sample_grid(
         {
             continue;
         }
-        out.push(Sample {
-            g: t as u32,
-            i: g.i,
-            x: g.x,
-            y: g.y,
-            v: bicubic_inside(cur, w, qx, qy),
-        });
+        push_reserved(
+            out,
+            Sample {
+                g: t as u32,
+                i: g.i,
+                x: g.x,
+                y: g.y,
+                v: bicubic_inside(cur, w, qx, qy),
+            },
+        );
     }
     n
 }

@@ -499,16 +499,31 @@ fn sample(
                     continue;
                 }
             }
-            out.push(Sample {
-                g: 0,
-                i: i as u32,
-                x: x as u16,
-                y: y as u16,
-                v: bicubic_inside(cur, w, qx, qy),
-            });
+            push_reserved(
+                out,
+                Sample {
+                    g: 0,
+                    i: i as u32,
+                    x: x as u16,
+                    y: y as u16,
+                    v: bicubic_inside(cur, w, qx, qy),
+                },
+            );
         }
     }
     total
+}
+
+/// `out.push(s)` into samples reserved for every pixel up front ([`Scratch`]): the capacity
+/// test leaves the loop no growth path, whose call made the compiler keep the bicubic's
+/// partial sums on the stack for it (issue 16). A full vector is a bug, and panics.
+#[inline(always)]
+pub(crate) fn push_reserved(out: &mut Vec<Sample>, s: Sample) {
+    assert!(
+        out.len() < out.capacity(),
+        "samples beyond their reserved bound"
+    );
+    out.push(s);
 }
 
 /// Robust σ of the residuals `gain·v + offset − f` (1.4826 × median |e|).

@@ -162,21 +162,22 @@ pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
 }
 
 /// The 4x4 Keys convolution around pixel `(ix, iy)` at fractions `(tx, ty)`. The four rows
-/// are first combined with the vertical weights, column by column (four independent sums the
-/// compiler packs into one vector), then with the horizontal ones.
+/// are first combined with the vertical weights, column by column (four independent sums in
+/// one vector), then with the horizontal ones. Each row is read as one `[f32; 4]` (issue 16:
+/// read tap by tap, the sums stayed scalar and spilled, ~1/4 of the fine level's sampling).
 #[inline(always)]
 fn bicubic_taps(img: &[f32], w: usize, (ix, iy): (i32, i32), (tx, ty): (f32, f32)) -> f32 {
     let wx = cubic_weights(tx);
     let wy = cubic_weights(ty);
     let base = (iy as usize - 1) * w + ix as usize - 1;
     let support = &img[base..base + 3 * w + 4];
-    let mut col = [0.0f32; 4];
-    for (j, &wyj) in wy.iter().enumerate() {
-        let row = &support[j * w..j * w + 4];
-        for (c, &v) in col.iter_mut().zip(row) {
-            *c += wyj * v;
-        }
-    }
+    let row = |j: usize| -> [f32; 4] {
+        let r = &support[j * w..j * w + 4];
+        [r[0], r[1], r[2], r[3]]
+    };
+    let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+    let col: [f32; 4] =
+        std::array::from_fn(|c| wy[0] * r0[c] + wy[1] * r1[c] + wy[2] * r2[c] + wy[3] * r3[c]);
     wx[0] * col[0] + wx[1] * col[1] + wx[2] * col[2] + wx[3] * col[3]
 }
 
