@@ -22,7 +22,10 @@
 //! AVX2 one runs the vector loops twice as wide (issue 16: a tracking registration −8 to −10 %).
 //! The gathers (the bilinear warp, the bicubic samples) stay scalar: LLVM emits vector gathers
 //! only for CPUs it tunes as having fast ones, and a warp with its positions vectorised and its
-//! gather scalar measured slower than the fixed-point loop (380 against 264 µs at 256²).
+//! gather scalar measured slower than the fixed-point loop (380 against 264 µs at 256²). The
+//! samples' vector is reserved for every pixel and pushed to without a growth path
+//! (`refine::push_reserved`): a possible call in the loop made the compiler keep the bicubic's
+//! sums on the stack (issue 16: −4 % per registration).
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or
