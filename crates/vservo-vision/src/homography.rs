@@ -658,11 +658,12 @@ pub(crate) fn rigid_tilt(hm: &Homography, w: usize, h: usize, f: f64) -> Option<
 /// key's view; returned as the key → current [`Warp`]. `None` when H is singular or the
 /// overlap holds fewer than 16 grid points.
 ///
-/// The grid is [`SIMILARITY_GRID_STEP`] px (finer in a view under 256 px) and centred on the view, so that its points stand
-/// for the pixels around them evenly. Against the fit over every pixel, for a mount tilted by
-/// 5° under a lens of |k| 0.08, its corners are within 0.013 px; a grid of 4 px started at
-/// pixel 0, as before, was 0.03-0.07 px off for a quarter of the points and 4x the time
-/// (unit test `similarity_of_a_tilted_lens_view_matches_the_fit_over_every_pixel`).
+/// The grid is [`SIMILARITY_GRID_STEP`] px apart (finer in a view under 256 px) and centred on
+/// the view, so that its points stand evenly for the pixels around them. Against the fit over
+/// every pixel, for a mount tilted by 5° under a lens of |k| ≤ 0.08, the view's corners are
+/// within 0.013 px; a grid of 4 px from pixel 0 (1.5 px off the centre), as before, was
+/// 0.026-0.071 px off in 4x the time (issue 16; unit test
+/// `similarity_of_a_tilted_lens_view_matches_the_fit_over_every_pixel`).
 ///
 /// With `radial`, the key pixels are `U⁻¹(H⁻¹·U(p))` ([`Radial`]): the similarity of the whole
 /// estimated mapping, as the realism bank's truth is the similarity of the true one.
@@ -726,7 +727,8 @@ mod tests {
     use super::*;
 
     /// The least-squares similarity over every pixel of the view whose key point lies in the
-    /// key's view (the realism bank's definition of the truth), summed plainly.
+    /// key's view (the realism bank's wording of its truth, in this fit's direction), summed
+    /// plainly: the oracle of [`similarity_of`]'s grid.
     fn similarity_over_every_pixel(hm: &Homography, lens: Radial, w: usize, h: usize) -> Warp {
         let inv = invert(hm).unwrap_or([0.0; 9]);
         let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
