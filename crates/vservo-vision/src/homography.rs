@@ -318,10 +318,13 @@ pub(crate) fn refine_homography(
         iterations += 1;
         hm = next;
         (gain, offset) = (g2, o2);
-        // A change dk of k moves a corner by about dk·radius³/R².
-        let step = (d[0].abs() + d[1].abs() + d[3].abs() + d[4].abs() + d[6].abs() + d[7].abs())
-            * radius
-            + d[2].hypot(d[5])
+        // How far the step moves the view's corners, the farthest (the displacement of a
+        // near-identity homography is largest there); a change dk of k moves a corner by
+        // about dk·radius³/R².
+        let step = [(-cx, -cy), (cx, -cy), (-cx, cy), (cx, cy)]
+            .into_iter()
+            .map(|(u, v)| apply(&dh, u, v).map_or(f64::INFINITY, |(x, y)| (x - u).hypot(y - v)))
+            .fold(0.0, f64::max)
             + radial.map_or(0.0, |r| dk.abs() * radius.powi(3) * r.inv_r2);
         if let Some(rad) = &mut radial {
             *rad = Radial::new(rad.k + dk, w, h);
