@@ -38,7 +38,8 @@ pub struct Config {
     /// a clean pair takes 2, a tilted one up to 8).
     pub refine_iterations: usize,
     /// Refinement stops when a step moves no pixel by more than this (px, default 0.01: a
-    /// hundredth of a pixel, below the estimates' own scatter). Measured (issue 16): 0.002
+    /// hundredth of a pixel, below the estimates' own scatter; the projective level measures
+    /// its step at the view's corners). Measured (issue 16, before that measure): 0.002
     /// took 15.2 steps per realism-bank pair and 10.9 per clean pair, 0.01 takes 12.9 and 7.2,
     /// with the same accuracy on both banks (clean similarity |e_xy| 0.0070 / 0.0296 px against
     /// 0.0070 / 0.0308).
