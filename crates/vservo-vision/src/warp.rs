@@ -162,9 +162,9 @@ pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
 }
 
 /// The 4x4 Keys convolution around pixel `(ix, iy)` at fractions `(tx, ty)`. The four rows
-/// are first combined with the vertical weights, column by column (four independent sums in
-/// one vector), then with the horizontal ones. Each row is read as one `[f32; 4]` (issue 16:
-/// read tap by tap, the sums stayed scalar and spilled, ~1/4 of the fine level's sampling).
+/// are first combined with the vertical weights, column by column (four independent sums),
+/// then with the horizontal ones. Each row is read as one `[f32; 4]` (issue 16: against the
+/// rows read tap by tap in a loop, −2 % per registration at the minimum of 300 calls).
 #[inline(always)]
 fn bicubic_taps(img: &[f32], w: usize, (ix, iy): (i32, i32), (tx, ty): (f32, f32)) -> f32 {
     let wx = cubic_weights(tx);
