@@ -8,7 +8,8 @@
 //! How: translation by POC (Eq. (4)) with Hann windowing and a Gaussian spectral weighting whose
 //! Gaussian peak a log-parabola fits exactly; rotation and scale by POC between log-polar
 //! resampled log-magnitude spectra (Eq. (5)) with the paper's band cut; the θ / θ+π ambiguity
-//! resolved by the higher translation peak (Step 4); then, beyond the paper, a Gauss-Newton
+//! resolved by the higher translation peak (Step 4, on the half-resolution images unless the
+//! rotation and scale undone magnify by more than √2); then, beyond the paper, a Gauss-Newton
 //! refinement of all four parameters on the image intensities. Everything is planned once per
 //! size; a per-frame call allocates nothing. In a video or a tracking loop,
 //! [`Registrar::register_near`] starts from a nearby frame's result: its θ and 1/κ replace the
@@ -25,7 +26,9 @@
 //! gather scalar measured slower than the fixed-point loop (380 against 264 µs at 256²). The
 //! samples' vector is reserved for every pixel and pushed to without a growth path
 //! (`refine::push_reserved`): a possible call in the loop made the compiler keep the bicubic's
-//! sums on the stack (issue 16: −4 % per registration).
+//! sums on the stack (issue 16: −4 % per registration). Step 4 runs on the half level, which
+//! the coarse refinement needs anyway: a quarter of the warp, transforms and products of a
+//! full-resolution Step 4 (issue 16: a registration from scratch or from a prior −27 to −30 %).
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or

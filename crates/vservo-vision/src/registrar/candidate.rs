@@ -6,12 +6,10 @@ use std::f64::consts::PI;
 use rustfft::num_complex::Complex64;
 use vservo_geometry::Feature;
 
-use super::{
-    Lens, Registrar, Registration, Robustness, WarpedWindow, finite_or, preferred, wrap_pi,
-};
+use super::{Lens, Registrar, Registration, Robustness, finite_or, preferred, wrap_pi};
 use crate::homography::{LensTerm, from_warp, refine_homography, similarity_of};
-use crate::poc::{Peak, Second};
-use crate::refine::{self, Params, Quality, Robust, Warp, quality, refine};
+use crate::poc::Peak;
+use crate::refine::{Params, Quality, Robust, Warp, quality, refine};
 
 /// A start of the refinement from Algorithm 1 Step 4: the translation peak, θ and 1/κ.
 type Start = (Peak, f64, f64);
@@ -69,6 +67,10 @@ impl Registrar {
 
         // Beyond the paper: Gauss-Newton on the intensities from the POC estimate, coarse to
         // fine, then projective.
+        let coarse_level = self.cfg.refine_coarse_iterations > 0 && self.cfg.refine_iterations > 0;
+        if coarse_level {
+            self.ensure_cur_half();
+        }
         let robust = match self.cfg.robustness {
             Robustness::LeastSquares => Robust::None,
             Robustness::Huber => Robust::Huber,
@@ -84,10 +86,9 @@ impl Registrar {
             occlusion: self.cfg.occlusion_blocks,
         };
         let (mut start, mut gain, mut offset, mut iterations) = (coarse, 1.0, 0.0, 0);
-        if self.cfg.refine_coarse_iterations > 0 && self.cfg.refine_iterations > 0 {
+        if coarse_level {
             // The coarse level compares intensities: its basin is wide where the high-pass one's
             // is not, and the fine level removes the bias that the lighting left.
-            refine::half(&self.cur, w, h, &mut self.cur_half);
             let r = refine(
                 &self.levels[1],
                 &self.cur_half,
@@ -234,14 +235,9 @@ impl Registrar {
         let theta0 = -lp_peak.dx * PI / lc as f64;
         let inv_kappa0 = (-lp_peak.dy * self.lp_map.dlog).exp();
         let b = Complex64::from_polar(1.0 / inv_kappa0, theta0);
-        self.warp_current(Warp {
-            b,
-            c: Complex64::new(0.0, 0.0),
-        });
-        self.window_warped(WarpedWindow::Taper);
-        self.fft.forward(&mut self.windowed, &mut self.spec);
-        let p0 = self.translation_peak(Second::Conj, true);
-        let p1 = self.translation_peak(Second::Rotated180(&[]), true);
+        let level = self.step4_spectrum(b);
+        let p0 = self.step4_peak(level, false);
+        let p1 = self.step4_peak(level, true);
         let (a, b) = ((p0, theta0, inv_kappa0), (p1, theta0 + PI, inv_kappa0));
         if p1.height > p0.height {
             (b, a)

@@ -25,6 +25,7 @@ impl Registrar {
             self.has_mask = false;
             self.masked_hann.copy_from_slice(&self.hann);
             self.half_masked_hann.copy_from_slice(&self.half_hann);
+            self.step4.clear_mask();
             self.masked_taper.copy_from_slice(&self.taper);
             self.keep.fill(1.0);
             self.cur_usable.fill(true);
@@ -92,6 +93,9 @@ impl Registrar {
         {
             *o = a * k;
         }
+        let n2 = self.step4.keep.len();
+        self.step4.keep.copy_from_slice(&self.keep_tmp[..n2]);
+        self.step4.apply_mask();
         for ((o, &a), &k) in self
             .masked_taper
             .iter_mut()

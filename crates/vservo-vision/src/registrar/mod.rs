@@ -8,6 +8,7 @@ mod candidate;
 mod config;
 mod log_polar;
 mod mask;
+mod step4;
 mod translate;
 mod window;
 
@@ -25,6 +26,7 @@ use crate::refine::{self, KeyLevel, Scratch, Warp};
 use crate::warp::warp_bilinear;
 use crate::{ImageView, VisionError};
 use log_polar::LogPolarMap;
+use step4::Step4;
 use window::{hann, hann_at_len, separable, tukey, window_into};
 
 /// Smallest accepted image side, in pixels.
@@ -44,16 +46,17 @@ pub const CONFIDENCE_THRESHOLD: f64 = 0.5;
 pub const MASK_TAPER_PX: usize = 8;
 
 /// [`Registrar::register_near`] leaves the current image as it is for Step 4 (a copy in
-/// place of a bilinear warp) when the prior's rotation and scale move the view's corners by
-/// less than this, px; the refinement starts from the prior's rotation and scale all the same.
-/// Step 4 needs them undone only well enough for the translation POC to find its peak.
-/// Measured on rendered pairs (issue 16, session 19): at 1 px at the corners of a 256² view the
-/// unwarped Step 4's peak is 0.93-0.99 of the exactly warped one's and 0.96-1.0 of
-/// [`Registrar::register`]'s (which undoes its own log-polar estimate, cells of 0.70° and 3 %
-/// of scale), and the refined result is the same to 1e-4 px; at 2 px the peak falls to ~0.8.
-/// Why: a tracking loop's prior is its last tracking error, whose rotation and scale settle,
-/// run by run, below 0.5 px or at 0.5-1 px (the daemon against sim-robot); there the warp took
-/// ~510 µs of a ~2.8 ms registration, the copy ~40 µs.
+/// place of a bilinear warp) when the prior's rotation and scale move the corners of Step 4's
+/// view, the half level (`step4`), by less than this, px; the refinement starts from the
+/// prior's rotation and scale all the same. Step 4 needs them undone only well enough for the
+/// translation POC to find its peak. Measured on rendered pairs (issue 16, session 19, then at
+/// full resolution): at 1 px at the corners of a 256² view the unwarped Step 4's peak is
+/// 0.93-0.99 of the exactly warped one's and 0.96-1.0 of [`Registrar::register`]'s (which
+/// undoes its own log-polar estimate, cells of 0.70° and 3 % of scale), and the refined result
+/// is the same to 1e-4 px; at 2 px the peak falls to ~0.8. Why: a tracking loop's prior is its
+/// last tracking error, whose rotation and scale settle, run by run, below 0.5 px or at 0.5-1
+/// px (the daemon against sim-robot); there the full-resolution warp took ~510 µs of a ~2.8 ms
+/// registration, the copy ~40 µs.
 pub const NEAR_IDENTITY_PX: f64 = 1.0;
 
 /// The pixel spacing at which [`Config::zoom_in_pass`] samples the current image.
@@ -81,8 +84,9 @@ pub const MIN_STD_DEV: f64 = 0.5;
 pub struct Registration {
     /// The measured feature ξ (DESIGN.md §1: `g(p) ≈ f(ξxy + (1/κ)·R(−θ)·p)`, θ in (−π, π]).
     pub feature: Feature,
-    /// Height of the translation POC peak of the chosen θ candidate (Algorithm 1 Step 4), in
-    /// 0..1: the confidence of the match. Identical images give 1, unrelated images ~0.
+    /// Height of the translation POC peak of the chosen θ candidate (Algorithm 1 Step 4, at
+    /// half resolution unless the view is zoomed out by more than √2: see `registrar::step4`),
+    /// in 0..1: the confidence of the match. Identical images give 1, unrelated images ~0.
     pub peak: f64,
     /// Height of the log-polar POC peak (rotation and scale, Step 3), in 0..1; 0 from
     /// [`Registrar::register_near`], which takes rotation and scale from its prior.
@@ -256,6 +260,8 @@ pub struct Registrar {
     half_real: Vec<f32>,
     half_spec: Vec<Complex32>,
     half_spec2: Vec<Complex32>,
+    /// Algorithm 1 Step 4 at half resolution (`step4`).
+    step4: Step4,
     /// Separable Hann window, `w * h`, symmetric about the pixel centre (N−1)/2 so that a
     /// 180° rotation about the centre commutes with windowing.
     hann: Vec<f32>,
@@ -301,6 +307,8 @@ pub struct Registrar {
     /// The σ `cur_r` was filtered with (NaN: not yet for this image).
     cur_r_sigma: f64,
     cur_half: Vec<f32>,
+    /// Whether `cur_half` is the half level of `cur` (`false` after each [`Registrar::load`]).
+    cur_half_ready: bool,
     /// Scratch of the high-pass filter.
     high_pass: HighPass,
     windowed: Vec<f32>,
@@ -454,6 +462,13 @@ impl Registrar {
             half_real: vec![0.0; w2 * h2],
             half_spec: vec![Complex32::new(0.0, 0.0); half_spec_len],
             half_spec2: vec![Complex32::new(0.0, 0.0); half_spec_len],
+            step4: Step4::new(
+                w,
+                h,
+                cfg.translation_taper,
+                cfg.translation_sigma_px,
+                half_spec_len,
+            ),
             cfg,
             w,
             h,
@@ -482,6 +497,7 @@ impl Registrar {
             cur_r: vec![0.0; w * h],
             cur_r_sigma: f64::NAN,
             cur_half: vec![0.0; (w / 2) * (h / 2)],
+            cur_half_ready: false,
             high_pass: HighPass::new(w, h),
             windowed: vec![0.0; w * h],
             scratch: Scratch::new(w, h, grid),
@@ -593,6 +609,7 @@ impl Registrar {
             self.cfg.refine_stride,
             sigma.ceil() as usize,
         );
+        self.prepare_step4_key();
     }
 
     /// Whether a key image has been set.
@@ -693,18 +710,14 @@ impl Registrar {
         self.cur_r_sigma = f64::NAN;
         let (theta, inv_kappa) = (prior.theta(), prior.inv_kappa());
         let mut b = Complex64::from_polar(1.0 / inv_kappa, theta);
-        let half_diagonal = 0.5 * (self.w as f64).hypot(self.h as f64);
+        // Half the diagonal of the half level, where Step 4 runs near the identity.
+        let half_diagonal = 0.25 * (self.w as f64).hypot(self.h as f64);
         if (b - 1.0).norm() * half_diagonal < NEAR_IDENTITY_PX {
             // Step 4 only needs the rotation and scale out of the way of the translation peak.
             b = Complex64::new(1.0, 0.0);
         }
-        self.warp_current(Warp {
-            b,
-            c: Complex64::new(0.0, 0.0),
-        });
-        self.window_warped(WarpedWindow::Taper);
-        self.fft.forward(&mut self.windowed, &mut self.spec);
-        let mut peak = self.translation_peak(Second::Conj, true);
+        let level = self.step4_spectrum(b);
+        let mut peak = self.step4_peak(level, false);
         // The POC surface is periodic: of a shift's aliases, the one nearest the prior's.
         let nearest = |d: f64, prior: f64, n: usize| {
             let n = n as f64;
@@ -811,18 +824,17 @@ impl Registrar {
         }
     }
 
-    /// Translation POC between the key spectrum and `self.spec`; leaves `self.spec` intact.
-    fn translation_peak(&mut self, second: Second<'_>, tapered: bool) -> Peak {
-        let second = match second {
-            Second::Conj => Second::Conj,
-            Second::Rotated180(_) => Second::Rotated180(&self.phase_rot180),
+    /// Step 4's translation POC at full resolution between the key's spectrum under the taper
+    /// and `self.spec`, against the current image rotated by 180° when `rotated`; leaves
+    /// `self.spec` intact.
+    fn translation_peak(&mut self, rotated: bool) -> Peak {
+        let second = if rotated {
+            Second::Rotated180(&self.phase_rot180)
+        } else {
+            Second::Conj
         };
         cross_power(
-            if tapered {
-                &self.key_spec_t
-            } else {
-                &self.key_spec
-            },
+            &self.key_spec_t,
             &self.spec,
             second,
             &self.weight,
@@ -833,6 +845,7 @@ impl Registrar {
     }
     /// Copies the view into `self.cur` as f32 after checking size and texture.
     fn load(&mut self, img: &ImageView<'_>) -> Result<(), VisionError> {
+        self.cur_half_ready = false;
         if img.width() != self.w || img.height() != self.h {
             return Err(VisionError::SizeMismatch {
                 expected_width: self.w,
@@ -861,6 +874,14 @@ impl Registrar {
         }
         Ok(())
     }
+    /// `cur_half` = the half level of `cur`, made once per [`Registrar::load`].
+    pub(super) fn ensure_cur_half(&mut self) {
+        if !self.cur_half_ready {
+            refine::half(&self.cur, self.w, self.h, &mut self.cur_half);
+            self.cur_half_ready = true;
+        }
+    }
+
     /// Log-polar resampling of `log(|S|+1)` (Algorithm 1 Steps 1-2) of `self.key_spec` (key)
     /// or `self.spec` (current), radially windowed, transformed into `key_lp_spec`/`lp_spec`.
     fn log_polar_spectrum(&mut self, key: bool) {

@@ -3,7 +3,6 @@
 use super::window::{shifted_hann_into, window_into, window_separable_into};
 use super::{Registrar, Translation};
 use crate::poc::{Peak, Second, cross_power, find_peak, find_peak_in_band};
-use crate::refine;
 use crate::{ImageView, VisionError};
 
 /// Largest disagreement (px) of [`Registrar::translate`]'s two passes for which the second is
@@ -34,7 +33,7 @@ impl Registrar {
         // First pass at half resolution: only the window's position depends on it, and a
         // quarter of the pixels cost a fifth of the transforms (issue 16).
         let (w2, h2) = (self.w / 2, self.h / 2);
-        refine::half(&self.cur, self.w, self.h, &mut self.cur_half);
+        self.ensure_cur_half();
         window_into(&self.cur_half, None, &self.half_hann, &mut self.half_real);
         self.half_fft
             .forward(&mut self.half_real, &mut self.half_spec);
