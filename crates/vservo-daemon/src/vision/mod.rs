@@ -22,7 +22,7 @@
 //! the latency path and is counted ([`VisionStep::late_key_sets`]).
 //!
 //! Memory bound: [`PREPARED_FRAMES`] prepared registrars, one in use and the key frame's, so
-//! `PREPARED_FRAMES + 2` registrars whatever the reference's length (13.0 MB each at 256², 65
+//! `PREPARED_FRAMES + 2` registrars whatever the reference's length (13.7 MB each at 256², 69
 //! MB in all, as the `prepared_frames` test prints and checks), plus the reference frames
 //! themselves, loaded at start (`size²` bytes each: 31 MB for 60 s at 8 frames/s and 256²).
 //! Without a preparer thread (tests, benchmarks) the caller's [`VisionStep::prepare`] sets the
