@@ -113,8 +113,8 @@ impl KeyLevel {
         }
     }
 
-    /// Central-difference gradients of the refinement's key `rkey` times the Jacobian of the similarity warp at
-    /// identity: `∂W/∂α = (u, v)`, `∂W/∂β = (−v, u)`, `∂W/∂c = I`.
+    /// Gradients of the refinement's key `rkey` ([`derivative`]) times the Jacobian of the
+    /// similarity warp at identity: `∂W/∂α = (u, v)`, `∂W/∂β = (−v, u)`, `∂W/∂c = I`.
     pub(crate) fn compute_gradients(&mut self) {
         let (w, h) = (self.w, self.h);
         let key = &self.rkey;
@@ -127,8 +127,8 @@ impl KeyLevel {
             for x in 1..w - 1 {
                 let uu = (x as f64 - cx) as f32;
                 let i = y * w + x;
-                let gx = 0.5 * (key[i + 1] - key[i - 1]);
-                let gy = 0.5 * (key[i + w] - key[i - w]);
+                let gx = derivative(key, i, 1, x.min(w - 1 - x));
+                let gy = derivative(key, i, w, y.min(h - 1 - y));
                 self.sd[i] = [gx * uu + gy * vv, -gx * vv + gy * uu, gx, gy];
             }
         }
@@ -210,6 +210,29 @@ impl KeyLevel {
             }
         }
         self.selective = true;
+    }
+}
+
+/// The derivative of `img` at pixel `i` along the axis whose neighbours are `step` apart, the
+/// pixel `edge` ≥ 1 pixels from the nearer end of that axis: the fourth-order central
+/// difference `(8·(f₊₁ − f₋₁) − (f₊₂ − f₋₂))/12`, and the second-order `(f₊₁ − f₋₁)/2` on the
+/// pixels next to the border.
+///
+/// Why the fourth order: the second-order difference of a texture of ω rad/px is its
+/// derivative times `sin ω / ω` (0.90 at 0.8 rad/px), the fourth-order one times
+/// `(8·sin ω − sin 2ω)/(6ω)` (0.987). The key's gradient is the Jacobian of every Gauss-Newton
+/// step, and the current image is sampled by a bicubic that follows such a texture: a Jacobian
+/// 10 % short made each step overshoot by that much. Measured (issue 16, the bench pair,
+/// least squares): the lens column's sensitivity by finite differences of the sampled image
+/// was 1.105 times the analytic one (1.02 with this), the steps alternated in sign shrinking
+/// by ~0.11 each, 4 steps to the tolerance (3 with this).
+#[inline]
+fn derivative(img: &[f32], i: usize, step: usize, edge: usize) -> f32 {
+    let near = img[i + step] - img[i - step];
+    if edge >= 2 {
+        (8.0 * near - (img[i + 2 * step] - img[i - 2 * step])) * (1.0 / 12.0)
+    } else {
+        0.5 * near
     }
 }
 
@@ -875,6 +898,43 @@ mod tests {
             assert!((a - b).abs() < 1e-12, "{x4:?}");
         }
         assert!(solve::<6, 6>(&[[0.0; 6]; 6], &[1.0; 6]).is_none());
+    }
+
+    #[test]
+    fn key_gradients_follow_a_fine_texture_within_two_percent() {
+        // A plane wave of 0.8 rad/px along x and 0.5 along y: the second-order difference
+        // would read its derivative 10 % and 4 % short.
+        let (n, (ax, ay)) = (32usize, (0.8f32, 0.5f32));
+        let mut level = KeyLevel::new(n, n, 0);
+        for (i, v) in level.rkey.iter_mut().enumerate() {
+            let (x, y) = ((i % n) as f32, (i / n) as f32);
+            *v = 100.0 * (ax * x + ay * y).sin();
+        }
+        level.compute_gradients();
+        let mut worst = 0.0f32;
+        for y in 2..n - 2 {
+            for x in 2..n - 2 {
+                let (xf, yf) = (x as f32, y as f32);
+                let d = 100.0 * (ax * xf + ay * yf).cos();
+                let sd = level.sd[y * n + x];
+                // Against the wave's amplitude times the frequency, not the local value (which
+                // passes through 0).
+                worst = worst
+                    .max((sd[2] - ax * d).abs() / (100.0 * ax))
+                    .max((sd[3] - ay * d).abs() / (100.0 * ay));
+            }
+        }
+        assert!(worst < 0.02, "worst relative gradient error {worst}");
+        // Next to the border the second-order difference, and 0 on it.
+        let (x, y) = (1usize, 10usize);
+        let i = y * n + x;
+        let second = 0.5 * (level.rkey[i + 1] - level.rkey[i - 1]);
+        assert!(
+            (level.sd[i][2] - second).abs() < 1e-6,
+            "{} {second}",
+            level.sd[i][2]
+        );
+        assert!(level.sd[y * n][2].abs() < 1e-9);
     }
 
     #[test]
