@@ -55,6 +55,8 @@ pub struct Scored {
     pub zncc: f64,
     /// [`Registration::overlap`].
     pub overlap: f64,
+    /// [`Registration::refine_iterations`].
+    pub steps: usize,
     /// Whether the pair succeeds by the READMEs' rule.
     pub success: bool,
 }
@@ -151,6 +153,7 @@ pub fn score(p: &Pair, m: &Registration) -> Scored {
         confidence: m.confidence,
         zncc: m.zncc,
         overlap: m.overlap,
+        steps: m.refine_iterations,
         success: e_xy < p.model_rms_px.max(1.0)
             && e_scale_pct.abs() < 1.0
             && e_theta_deg.abs() < 0.5,

@@ -13,7 +13,7 @@ use std::sync::LazyLock;
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
-    GridGeometry, KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, grid_bounds,
+    GridGeometry, KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, curvature, grid_bounds,
     push_reserved, robust_sigma, solve, weight,
 };
 use crate::warp::{bicubic_inside, bicubic_inside_max};
@@ -225,7 +225,9 @@ pub(crate) fn refine_homography(
     scratch.occlusion.clear();
     let mut occlusion_looked = !p.occlusion;
     let (mut max_iter, mut it) = (p.max_iter, 0);
+    let mut last_step = f64::INFINITY;
     while it < max_iter {
+        let newton = last_step < NEWTON_NEAR_PX;
         it += 1;
         let total = sample_grid(
             level,
@@ -268,10 +270,11 @@ pub(crate) fn refine_homography(
         let (d, dk, moments) = match radial.filter(|_| estimate_k) {
             None => {
                 let gm = &scratch.grid;
-                let (d, m) = normal_step::<8>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
-                    let t = s.g as usize;
-                    jh(sd, gm.uu[t], gm.vu[t])
-                });
+                let (d, m) =
+                    normal_step::<8>(level, scratch, gf, of, p.robust, sigma, newton, |s, sd| {
+                        let t = s.g as usize;
+                        jh(sd, gm.uu[t], gm.vu[t])
+                    });
                 let Some(d) = d else {
                     break;
                 };
@@ -279,14 +282,15 @@ pub(crate) fn refine_homography(
             }
             Some(_) => {
                 let gm = &scratch.grid;
-                let (d9, m) = normal_step::<9>(level, scratch, gf, of, p.robust, sigma, |s, sd| {
-                    let t = s.g as usize;
-                    let j8 = jh(sd, gm.uu[t], gm.vu[t]);
-                    let mut j = [0.0f32; 9];
-                    j[..8].copy_from_slice(&j8);
-                    j[8] = -(sd[2] * gm.dqx[t] + sd[3] * gm.dqy[t]);
-                    j
-                });
+                let (d9, m) =
+                    normal_step::<9>(level, scratch, gf, of, p.robust, sigma, newton, |s, sd| {
+                        let t = s.g as usize;
+                        let j8 = jh(sd, gm.uu[t], gm.vu[t]);
+                        let mut j = [0.0f32; 9];
+                        j[..8].copy_from_slice(&j8);
+                        j[8] = -(sd[2] * gm.dqx[t] + sd[3] * gm.dqy[t]);
+                        j
+                    });
                 let Some(d9) = d9 else {
                     break;
                 };
@@ -326,6 +330,7 @@ pub(crate) fn refine_homography(
             .map(|(u, v)| apply(&dh, u, v).map_or(f64::INFINITY, |(x, y)| (x - u).hypot(y - v)))
             .fold(0.0, f64::max)
             + radial.map_or(0.0, |r| dk.abs() * radius.powi(3) * r.inv_r2);
+        last_step = step;
         if let Some(rad) = &mut radial {
             *rad = Radial::new(rad.k + dk, w, h);
         }
@@ -354,6 +359,17 @@ pub(crate) fn refine_homography(
     }
 }
 
+/// The largest corner displacement (px) of a step after which [`refine_homography`]'s steps
+/// are Newton's for the robust loss: the Hessian weighs each sample by the loss's curvature
+/// `ψ'(e)` ([`curvature`]) instead of the weight `ψ(e)/e` of iteratively reweighted least
+/// squares. Both converge to the same solution (where `Σ ψ(e)·J = 0`); IRLS's steps towards it
+/// shrink only linearly, by about `1 − E[ψ']/E[ψ/e]` each (Tukey's: 0.35 per step on the bench
+/// pair, 4 steps to the tolerance; Newton's: 3). Not from the start: far from the solution the
+/// curvature of Tukey's loss is negative over much of the residuals, and a lens 0.06 off
+/// (`tests/calibration.rs`) ran to the coefficient's bound. Measured (realism bank, issue 16):
+/// 13.61 → 13.16 steps per pair, every condition's success and median as before.
+const NEWTON_NEAR_PX: f64 = 0.5;
+
 /// The radial lens term of [`refine_homography`]: none, one coefficient k estimated with the
 /// homography from a start, or a known k applied to both views and not estimated.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -365,12 +381,18 @@ pub(crate) enum LensTerm {
 
 /// One weighted Gauss-Newton step's solution over `scratch.samples` with the Jacobian row `jac`
 /// of each sample (given its steepest-descent entry), and the photometric moments; `None` for
-/// the step when the normal equations are singular.
+/// the step when the normal equations are singular. With `newton` the Hessian weighs each
+/// sample by the robust loss's curvature ([`curvature`]) instead of its weight
+/// ([`NEWTON_NEAR_PX`]); the gradient `JᵀWe` is the same either way.
 ///
-/// In blocks of [`BLOCK`] samples: first each sample's row `√w·J` and `√w·e` into columns,
-/// then `JᵀWJ` and `JᵀWe` as dot products of whole columns (they vectorise), added to the f64
-/// sums per block to keep their precision. A 9x9 outer product per sample held 90 partial sums,
+/// In blocks of [`BLOCK`] samples: first each sample's row `√h·J` and `w·e/√h` into columns
+/// (`h` the Hessian's weight, `w` the gradient's), then `JᵀHJ` and `JᵀWe` as dot products of
+/// whole columns (they vectorise), added to the f64 sums per block to keep their precision. A 9x9 outer product per sample held 90 partial sums,
 /// more than the registers, and took 20 ns a sample (issue 16).
+#[allow(
+    clippy::too_many_arguments,
+    reason = "internal; all plain numbers of one call"
+)]
 fn normal_step<const N: usize>(
     level: &KeyLevel,
     scratch: &Scratch,
@@ -378,6 +400,7 @@ fn normal_step<const N: usize>(
     of: f32,
     robust: Robust,
     sigma: f32,
+    newton: bool,
     jac: impl Fn(&Sample, [f32; 4]) -> [f32; N],
 ) -> (Option<[f64; N]>, Moments) {
     let mut hess = [[0.0f64; N]; N];
@@ -394,12 +417,18 @@ fn normal_step<const N: usize>(
             if wt == 0.0 {
                 continue;
             }
-            let sw = wt.sqrt();
+            // The Hessian's weight, and `res` such that `cols·res` is still `wt·J·e`.
+            let wh = if newton {
+                curvature(robust, e, sigma, wt)
+            } else {
+                wt
+            };
+            let sw = wh.sqrt();
             let j = jac(s, level.sd[iu]);
             for (c, &jr) in cols.iter_mut().zip(&j) {
                 c[m] = sw * jr;
             }
-            res[m] = sw * e;
+            res[m] = wt * e / sw;
             moments.add(wt, s.v, level.rkey[iu]);
             m += 1;
         }

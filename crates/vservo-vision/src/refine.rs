@@ -573,6 +573,23 @@ pub(crate) fn robust_sigma(
     1.4826 * *m
 }
 
+/// The curvature `ψ'(e)` of the robust loss for the Hessian of a Newton step
+/// (`crate::homography`'s `NEWTON_NEAR_PX`), given the sample's [`weight`] `wt`: Tukey's
+/// `(1 − t²)(1 − 5t²)`, `t = e/(4.685σ)`, kept at least a hundredth of `wt` (it is negative for
+/// `|t|` in `(1/√5, 1)`: those samples still pull the gradient, and add nearly nothing to the
+/// Hessian); for the other weightings the weight itself.
+#[inline]
+pub(crate) fn curvature(robust: Robust, e: f32, sigma: f32, wt: f32) -> f32 {
+    match robust {
+        Robust::Tukey => {
+            let t = e * (1.0 / (4.685 * sigma));
+            let t2 = t * t;
+            ((1.0 - t2) * (1.0 - 5.0 * t2)).max(1e-2 * wt)
+        }
+        Robust::None | Robust::Huber => wt,
+    }
+}
+
 #[inline]
 pub(crate) fn weight(robust: Robust, e: f32, sigma: f32) -> f32 {
     match robust {

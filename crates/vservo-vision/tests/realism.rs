@@ -31,12 +31,17 @@ fn realism_bank_meets_issue_14s_success_and_accuracy_targets() {
     banks::print_verbose(&scored);
 
     let mut misses = Vec::new();
-    println!("condition        n  success%  |e_xy| median px");
+    // Refinement steps per pair (coarse and fine levels): what a registration's time follows.
+    println!("condition        n  success%  |e_xy| median px  steps");
     for g in banks::groups(&scored) {
         let rows: Vec<&banks::Scored> = scored.iter().filter(|r| r.group == g).collect();
         let ok = 100.0 * rows.iter().filter(|r| r.success).count() as f64 / rows.len() as f64;
         let med = banks::median(&mut rows.iter().map(|r| r.e_xy).collect::<Vec<_>>());
-        println!("{g:<14} {:>3}  {ok:>7.1}   {med:.4}", rows.len());
+        let steps = rows.iter().map(|r| r.steps).sum::<usize>() as f64 / rows.len() as f64;
+        println!(
+            "{g:<14} {:>3}  {ok:>7.1}   {med:.4}            {steps:.1}",
+            rows.len()
+        );
         // The 4-DOF model itself is off under tilt and distortion (README: model_rms_px).
         let target_px = if g == "tilt" || g == "distortion" {
             0.3
@@ -51,8 +56,9 @@ fn realism_bank_meets_issue_14s_success_and_accuracy_targets() {
         }
     }
     let ok_all = 100.0 * scored.iter().filter(|r| r.success).count() as f64 / scored.len() as f64;
+    let steps = scored.iter().map(|r| r.steps).sum::<usize>() as f64 / scored.len() as f64;
     println!(
-        "overall        {:>3}  {ok_all:>7.1}   (issue 14's target {OVERALL_TARGET} %)",
+        "overall        {:>3}  {ok_all:>7.1}   (issue 14's target {OVERALL_TARGET} %), {steps:.2} steps",
         scored.len()
     );
     for r in scored.iter().filter(|r| !r.success) {

@@ -5,6 +5,7 @@ mod util;
 
 use proptest::prelude::*;
 use util::{Texture, angle_diff, render};
+use vservo_vision::yardstick::sinusoid_view;
 use vservo_vision::{Config, ImageView, Registrar, VisionError};
 
 const N: usize = 128;
@@ -45,6 +46,43 @@ fn known_translation_is_recovered_to_hundredths_of_a_pixel() {
         );
         assert!(r.peak > 0.15, "peak {}", r.peak);
     }
+}
+
+/// `vservo bench`'s pair (issue 16), the fine level started from Algorithm 1's estimate (no
+/// coarse level): 5 steps to the tolerance. Iteratively reweighted least squares all the way
+/// took 6: its steps shrink only linearly near the solution, the fine level's Newton steps
+/// (`NEWTON_NEAR_PX`) faster.
+#[test]
+fn the_bench_pair_converges_in_five_fine_steps_from_step_4() {
+    let n = 256;
+    let shift = (0.047 * n as f64, -0.03 * n as f64);
+    let key = sinusoid_view(n, (0.0, 0.0), 1.0, 0.0);
+    let cur = sinusoid_view(n, shift, 1.12, 2.4);
+    let mut cfg = Config::new(n, n);
+    cfg.refine_coarse_iterations = 0;
+    let mut reg = Registrar::new(cfg).expect("plan");
+    reg.set_key(&ImageView::new(n, n, &key).expect("view"))
+        .expect("key");
+    let r = reg
+        .register(&ImageView::new(n, n, &cur).expect("view"))
+        .expect("register");
+    let e = (r.feature.xi_x() - shift.0).hypot(r.feature.xi_y() - shift.1);
+    assert!(e < 0.01, "|e_xy| {e} px: {:?}", r.feature);
+    assert!(
+        (r.feature.inv_kappa() / 1.12 - 1.0).abs() < 1e-4,
+        "{:?}",
+        r.feature
+    );
+    assert!(
+        angle_diff(r.feature.theta(), 2.4).abs() < 1e-4,
+        "{:?}",
+        r.feature
+    );
+    assert!(
+        r.refine_iterations <= 5,
+        "{} refinement steps",
+        r.refine_iterations
+    );
 }
 
 #[test]
