@@ -164,11 +164,20 @@ impl HighPass {
     }
 
     /// The weight of the image inside a blur's window, one profile per axis (`prof_x`,
-    /// `prof_y`: the blur is separable and the image a rectangle).
+    /// `prof_y`: the blur is separable and the image a rectangle): [`blur3`]'s passes along
+    /// a line of ones.
     fn profiles(&mut self, r: usize, alpha: f32) {
         let (w, h) = (self.w, self.h);
         self.prof_x.fill(1.0);
         self.prof_y.fill(1.0);
+        if r == 0 {
+            let k = seven_taps(alpha);
+            self.acc[..w].copy_from_slice(&self.prof_x);
+            seven_tap_line(&self.acc[..w], &mut self.prof_x, k);
+            self.acc[..h].copy_from_slice(&self.prof_y);
+            seven_tap_line(&self.acc[..h], &mut self.prof_y, k);
+            return;
+        }
         for _ in 0..3 {
             self.acc[..w].copy_from_slice(&self.prof_x);
             line_zero(&self.acc[..w], &mut self.prof_x, r, alpha);
@@ -353,9 +362,12 @@ fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
 }
 
 /// Three extended-box passes (zeros beyond the border) along both axes of the `w x h` image
-/// `img`, in place; `tmp` (`w·h`) and `acc` (`max(w, h)`) are scratch. A box of radius 0
-/// (three taps: the refinement's low-pass up to σ = √2 px) is applied directly along both
-/// axes ([`three_tap_passes`]), wider ones as running sums ([`box3`]).
+/// `img`, in place; `tmp` (`w·h`) and `acc` (`max(w, h)`) are scratch. Boxes of radius 1 and
+/// more run as running sums ([`box3`]). A box of radius 0 (three taps: the refinement's
+/// low-pass up to σ = √2 px) runs as its three passes' one kernel of seven taps
+/// ([`seven_tap_passes`]), with zeros beyond the border for that kernel: it differs from three
+/// passes that each drop what falls beyond the border on the two pixels next to it, and the
+/// weight the blur is normalised by ([`HighPass::apply`]) goes through the same kernel.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn blur3(
     img: &mut [f32],
@@ -367,73 +379,99 @@ fn blur3(
     alpha: f32,
 ) {
     if r == 0 {
-        three_tap_passes(img, tmp, w, h, alpha);
+        seven_tap_passes(img, tmp, w, h, seven_taps(alpha));
     } else {
         box3(img, tmp, acc, w, h, r, alpha);
     }
 }
 
-/// [`box3`] for radius 0, the box `[α, 1, α] / (1 + 2α)`: three passes down the columns and
-/// three along the rows, each a direct three-tap sum (no serial chain along a row, so no
-/// transposes; the same sums up to rounding). Measured at 256² (issue 16): the band-pass of
-/// σ = 8 and 1 px 300 → 210 µs.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn three_tap_passes(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, alpha: f32) {
+/// The kernel of three passes of the box `[α, 1, α] / (1 + 2α)`, from its centre out: taps
+/// 0, ±1, ±2, ±3 (they sum to 1).
+fn seven_taps(alpha: f32) -> [f32; 4] {
     let norm = 1.0 / (1.0 + 2.0 * alpha);
     let (a, c) = (alpha * norm, norm);
-    for pass in 0..3 {
-        let (src, dst): (&[f32], &mut [f32]) = if pass % 2 == 0 {
-            (&*img, &mut *tmp)
-        } else {
-            (&*tmp, &mut *img)
-        };
-        for y in 0..h {
-            let row = &src[y * w..(y + 1) * w];
-            let out = &mut dst[y * w..(y + 1) * w];
-            for (o, &v) in out.iter_mut().zip(row) {
-                *o = c * v;
+    let mut k = vec![1.0f32];
+    for _ in 0..3 {
+        let mut next = vec![0.0f32; k.len() + 2];
+        for (i, &v) in k.iter().enumerate() {
+            next[i] += a * v;
+            next[i + 1] += c * v;
+            next[i + 2] += a * v;
+        }
+        k = next;
+    }
+    [k[3], k[4], k[5], k[6]]
+}
+
+/// [`blur3`] for radius 0: the seven taps `k` ([`seven_taps`]) down the columns into `tmp`,
+/// then along the rows back into `img`, zeros beyond the border. Measured at 256² (issue 16,
+/// the band-pass of σ = 8 and 1 px): one pass per axis where the three passes of three taps
+/// took six: a registration −15 µs (min of 300 calls, 641 → 625 µs).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn seven_tap_passes(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, k: [f32; 4]) {
+    for y in 0..h {
+        let out = &mut tmp[y * w..(y + 1) * w];
+        if y >= 3 && y + 3 < h {
+            let row = |d: isize| &img[(y as isize + d) as usize * w..][..w];
+            let (u3, u2, u1, m, d1, d2, d3) =
+                (row(-3), row(-2), row(-1), row(0), row(1), row(2), row(3));
+            for x in 0..w {
+                out[x] = k[0] * m[x]
+                    + k[1] * (u1[x] + d1[x])
+                    + k[2] * (u2[x] + d2[x])
+                    + k[3] * (u3[x] + d3[x]);
             }
-            for k in [y.wrapping_sub(1), y + 1] {
-                if k < h {
-                    for (o, &v) in out.iter_mut().zip(&src[k * w..(k + 1) * w]) {
-                        *o += a * v;
+            continue;
+        }
+        for (o, &v) in out.iter_mut().zip(&img[y * w..(y + 1) * w]) {
+            *o = k[0] * v;
+        }
+        for (d, &kd) in k.iter().enumerate().skip(1) {
+            for yy in [y.wrapping_sub(d), y + d] {
+                if yy < h {
+                    for (o, &v) in out.iter_mut().zip(&img[yy * w..(yy + 1) * w]) {
+                        *o += kd * v;
                     }
                 }
             }
         }
     }
-    // Three passes left the result in `tmp`; along the rows back into `img` and `tmp`.
-    for pass in 0..3 {
-        let (src, dst): (&[f32], &mut [f32]) = if pass % 2 == 0 {
-            (&*tmp, &mut *img)
-        } else {
-            (&*img, &mut *tmp)
-        };
-        for (row, out) in src.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
-            three_tap_line(row, out, a, c);
-        }
+    for (row, out) in tmp.chunks_exact(w).zip(img.chunks_exact_mut(w)) {
+        seven_tap_line(row, out, k);
     }
-    // The sixth pass wrote `img`.
 }
 
-/// `out[x] = c·row[x] + a·(row[x − 1] + row[x + 1])`, zeros beyond the ends. Inlined always
-/// into [`three_tap_passes`], so that it runs in that one's AVX2 build.
+/// `out[x] = Σ k[|d|]·row[x + d]` over `|d| ≤ 3`, zeros beyond the ends. Inlined always into
+/// [`seven_tap_passes`], so that it runs in that one's AVX2 build.
 #[inline(always)]
-fn three_tap_line(row: &[f32], out: &mut [f32], a: f32, c: f32) {
+fn seven_tap_line(row: &[f32], out: &mut [f32], k: [f32; 4]) {
     let n = row.len();
-    if n == 1 {
-        out[0] = c * row[0];
+    let at = |x: usize| -> f32 {
+        let mut v = k[0] * row[x];
+        for (d, &kd) in k.iter().enumerate().skip(1) {
+            if x >= d {
+                v += kd * row[x - d];
+            }
+            if x + d < n {
+                v += kd * row[x + d];
+            }
+        }
+        v
+    };
+    if n < 7 {
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = at(x);
+        }
         return;
     }
-    out[0] = c * row[0] + a * row[1];
-    out[n - 1] = c * row[n - 1] + a * row[n - 2];
-    for (((o, &l), &m), &r) in out[1..n - 1]
-        .iter_mut()
-        .zip(&row[..n - 2])
-        .zip(&row[1..n - 1])
-        .zip(&row[2..])
-    {
-        *o = c * m + a * (l + r);
+    for x in (0..3).chain(n - 3..n) {
+        out[x] = at(x);
+    }
+    let m = n - 6;
+    let (u3, u2, u1, c) = (&row[..m], &row[1..m + 1], &row[2..m + 2], &row[3..m + 3]);
+    let (d1, d2, d3) = (&row[4..m + 4], &row[5..m + 5], &row[6..m + 6]);
+    for (i, o) in out[3..n - 3].iter_mut().enumerate() {
+        *o = k[0] * c[i] + k[1] * (u1[i] + d1[i]) + k[2] * (u2[i] + d2[i]) + k[3] * (u3[i] + d3[i]);
     }
 }
 
@@ -581,14 +619,34 @@ mod tests {
     }
 
     #[test]
+    fn the_seven_taps_are_three_three_tap_passes() {
+        for alpha in [0.0f32, 0.1, 0.25, 0.5, 1.0] {
+            let mut a = vec![0.0f32; 15];
+            a[7] = 1.0;
+            let mut b = vec![0.0f32; 15];
+            for _ in 0..3 {
+                line_zero(&a, &mut b, 0, alpha);
+                std::mem::swap(&mut a, &mut b);
+            }
+            let k = seven_taps(alpha);
+            for d in 0..8 {
+                let want = k.get(d).copied().unwrap_or(0.0);
+                assert!((a[7 + d] - want).abs() < 1e-7 && (a[7 - d] - want).abs() < 1e-7);
+            }
+        }
+    }
+
+    #[test]
     fn three_zero_edge_passes_match_the_direct_sums() {
-        // The running sums (r ≥ 1) and the three-tap sums (r = 0), on views of a few sizes.
+        // The running sums (r ≥ 1) and the seven-tap kernel (r = 0), on views of a few sizes,
+        // the smallest narrower than the kernel.
         for (w, h, r, alpha) in [
             (11, 7, 2, 0.3f32),
             (11, 7, 0, 0.25),
             (40, 9, 1, 0.1),
             (40, 23, 0, 0.4),
             (2, 3, 0, 0.5),
+            (9, 8, 0, 0.35),
         ] {
             three_zero_edge_passes_match_the_direct_sums_for(w, h, r, alpha);
         }
@@ -599,14 +657,21 @@ mod tests {
         let mut fast = img.clone();
         let (mut tmp, mut acc) = (vec![0.0; w * h], vec![0.0; w.max(h)]);
         blur3(&mut fast, &mut tmp, &mut acc, w, h, r, alpha);
+        // r = 0: one pass of the three passes' kernel, zeros beyond the border for it.
+        let seven = seven_taps(alpha);
         let weight = |d: isize| match d.unsigned_abs() {
+            k if r == 0 => seven.get(k).copied().unwrap_or(0.0),
             k if k <= r => 1.0,
             k if k == r + 1 => alpha,
             _ => 0.0,
         };
-        let norm = (2 * r + 1) as f32 + 2.0 * alpha;
+        let norm = if r == 0 {
+            1.0
+        } else {
+            (2 * r + 1) as f32 + 2.0 * alpha
+        };
         let mut want = img.clone();
-        for _ in 0..3 {
+        for _ in 0..if r == 0 { 1 } else { 3 } {
             let prev = want.clone();
             for y in 0..h as isize {
                 for x in 0..w as isize {
