@@ -10,6 +10,7 @@
 
 use std::sync::LazyLock;
 
+use multiversion::target::target_cfg_f;
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
@@ -561,7 +562,7 @@ fn sample_grid(
                 i: g.i,
                 x: g.x,
                 y: g.y,
-                v: bicubic_inside(cur, w, qx, qy),
+                v: bicubic_inside::<{ target_cfg_f!(target_feature = "fma") }>(cur, w, qx, qy),
             },
         );
     }

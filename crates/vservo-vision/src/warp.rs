@@ -138,7 +138,7 @@ pub(crate) fn bicubic(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option
     // Through i32: x86-64 converts between f64 and i32 in one instruction, and between f64
     // and usize in several (they were ~14 % of the projective refinement; issue 16).
     let (ix, iy) = (x as i32, y as i32);
-    Some(bicubic_taps(
+    Some(bicubic_taps::<false>(
         img,
         w,
         (ix, iy),
@@ -154,11 +154,23 @@ pub(crate) fn bicubic_inside_max(w: usize, h: usize) -> (f64, f64) {
 }
 
 /// [`bicubic`] in f32 for a point the caller has checked to lie in `[1, w − 2) x [1, h − 2)`
-/// (the 4x4 support inside the image; [`bicubic_inside_max`]).
+/// (the 4x4 support inside the image; [`bicubic_inside_max`]), its sums fused multiply-adds
+/// when `FUSED` ([`madd`]).
 #[inline(always)]
-pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
+pub(crate) fn bicubic_inside<const FUSED: bool>(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
     let (ix, iy) = (x as i32, y as i32);
-    bicubic_taps(img, w, (ix, iy), (x - ix as f32, y - iy as f32))
+    bicubic_taps::<FUSED>(img, w, (ix, iy), (x - ix as f32, y - iy as f32))
+}
+
+/// `a·b + c`, in one fused multiply-add when `FUSED`. A caller compiled for FMA passes
+/// `multiversion::target::target_cfg_f!(target_feature = "fma")` (true in its FMA build): there
+/// `mul_add` is one instruction, where the compiler does not fuse `a·b + c` on its own (Rust
+/// keeps each rounding); in a build without FMA it would be a call into libm, many times
+/// slower than the two operations. Measured (issue 16): the bicubic's sums fused, a
+/// registration −30 µs (min of 300 calls, 625 → 595 µs).
+#[inline(always)]
+pub(crate) fn madd<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FUSED { a.mul_add(b, c) } else { a * b + c }
 }
 
 /// The 4x4 Keys convolution around pixel `(ix, iy)` at fractions `(tx, ty)`. The four rows
@@ -166,7 +178,12 @@ pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
 /// then with the horizontal ones. Each row is read as one `[f32; 4]` (issue 16: against the
 /// rows read tap by tap in a loop, −2 % per registration at the minimum of 300 calls).
 #[inline(always)]
-fn bicubic_taps(img: &[f32], w: usize, (ix, iy): (i32, i32), (tx, ty): (f32, f32)) -> f32 {
+fn bicubic_taps<const FUSED: bool>(
+    img: &[f32],
+    w: usize,
+    (ix, iy): (i32, i32),
+    (tx, ty): (f32, f32),
+) -> f32 {
     let wx = cubic_weights(tx);
     let wy = cubic_weights(ty);
     let base = (iy as usize - 1) * w + ix as usize - 1;
@@ -176,14 +193,43 @@ fn bicubic_taps(img: &[f32], w: usize, (ix, iy): (i32, i32), (tx, ty): (f32, f32
         [r[0], r[1], r[2], r[3]]
     };
     let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
-    let col: [f32; 4] =
-        std::array::from_fn(|c| wy[0] * r0[c] + wy[1] * r1[c] + wy[2] * r2[c] + wy[3] * r3[c]);
-    wx[0] * col[0] + wx[1] * col[1] + wx[2] * col[2] + wx[3] * col[3]
+    let m = madd::<FUSED>;
+    let col: [f32; 4] = std::array::from_fn(|c| {
+        m(
+            wy[3],
+            r3[c],
+            m(wy[2], r2[c], m(wy[1], r1[c], wy[0] * r0[c])),
+        )
+    });
+    m(
+        wx[3],
+        col[3],
+        m(wx[2], col[2], m(wx[1], col[1], wx[0] * col[0])),
+    )
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fused_bicubic_is_the_bicubic_up_to_rounding() {
+        let (w, h) = (16usize, 12usize);
+        let img: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 251) as f32).collect();
+        for &(x, y) in &[(1.0f32, 1.0f32), (3.3, 7.9), (12.99, 8.5), (7.5, 2.25)] {
+            let fused = bicubic_inside::<true>(&img, w, x, y);
+            let plain = bicubic_inside::<false>(&img, w, x, y);
+            let oracle = bicubic(&img, w, h, f64::from(x), f64::from(y)).unwrap_or(f32::NAN);
+            assert!(
+                (fused - plain).abs() < 1e-3,
+                "({x}, {y}): {fused} vs {plain}"
+            );
+            assert!(
+                (plain - oracle).abs() < 1e-3,
+                "({x}, {y}): {plain} vs {oracle}"
+            );
+        }
+    }
 
     #[test]
     fn interpolators_reproduce_a_linear_ramp_and_reject_outside_points() {
