@@ -116,16 +116,19 @@ fn span(c0: f64, d: f64, max: f64, n: usize) -> (usize, usize) {
     (x0, x1.max(x0))
 }
 
-/// Keys cubic convolution weights (a = -1/2) for the taps at -1, 0, 1, 2 around `t` in `[0, 1)`.
-#[inline]
-pub(crate) fn cubic_weights(t: f32) -> [f32; 4] {
+/// Keys cubic convolution weights (a = -1/2) for the taps at -1, 0, 1, 2 around `t` in `[0, 1)`,
+/// in Horner's form, fused when `FUSED` ([`madd`]; issue 16: with the bicubic's sums fused, a
+/// registration −20 µs, min of 300 calls 596 → 576 µs).
+#[inline(always)]
+pub(crate) fn cubic_weights<const FUSED: bool>(t: f32) -> [f32; 4] {
+    let m = madd::<FUSED>;
     let t2 = t * t;
-    let t3 = t2 * t;
+    // Horner's form: −0.5t³ + t² − 0.5t, 1.5t³ − 2.5t² + 1, −1.5t³ + 2t² + 0.5t, 0.5t³ − 0.5t².
     [
-        -0.5 * t3 + t2 - 0.5 * t,
-        1.5 * t3 - 2.5 * t2 + 1.0,
-        -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-        0.5 * t3 - 0.5 * t2,
+        m(m(-0.5, t, 1.0), t, -0.5) * t,
+        m(m(1.5, t, -2.5), t2, 1.0),
+        m(m(-1.5, t, 2.0), t, 0.5) * t,
+        m(0.5, t, -0.5) * t2,
     ]
 }
 
@@ -184,8 +187,8 @@ fn bicubic_taps<const FUSED: bool>(
     (ix, iy): (i32, i32),
     (tx, ty): (f32, f32),
 ) -> f32 {
-    let wx = cubic_weights(tx);
-    let wy = cubic_weights(ty);
+    let wx = cubic_weights::<FUSED>(tx);
+    let wy = cubic_weights::<FUSED>(ty);
     let base = (iy as usize - 1) * w + ix as usize - 1;
     let support = &img[base..base + 3 * w + 4];
     let row = |j: usize| -> [f32; 4] {
