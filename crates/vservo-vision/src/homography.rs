@@ -418,18 +418,20 @@ fn normal_step<const N: usize>(
             if wt == 0.0 {
                 continue;
             }
-            // The Hessian's weight, and `res` such that `cols·res` is still `wt·J·e`.
-            let wh = if newton {
-                curvature(robust, e, sigma, wt)
+            // `√h` of the Hessian's weight `h`, and `res` such that `cols·res` is still `wt·J·e`
+            // (a division only for Newton's steps, where `h` is not `wt`).
+            let (sw, rw) = if newton {
+                let sw = curvature(robust, e, sigma, wt).sqrt();
+                (sw, wt / sw)
             } else {
-                wt
+                let sw = wt.sqrt();
+                (sw, sw)
             };
-            let sw = wh.sqrt();
             let j = jac(s, level.sd[iu]);
             for (c, &jr) in cols.iter_mut().zip(&j) {
                 c[m] = sw * jr;
             }
-            res[m] = wt * e / sw;
+            res[m] = rw * e;
             moments.add(wt, s.v, level.rkey[iu]);
             m += 1;
         }
