@@ -19,9 +19,12 @@
 //! the cross-power spectrum, the windows, the similarity fit of the homography) are compiled
 //! twice, for the baseline x86-64 and for AVX2 with FMA, and the build the CPU supports is
 //! picked at run time (`multiversion`, one atomic load per call). The source is one, and Rust
-//! never fuses a multiply and an add on its own, so both builds compute the same numbers; the
-//! AVX2 one runs the vector loops twice as wide (issue 16: a tracking registration −8 to −10 %).
-//! The gathers (the bilinear warp, the bicubic samples) stay scalar: LLVM emits vector gathers
+//! never fuses a multiply and an add on its own; the AVX2 build runs the vector loops twice as
+//! wide (issue 16: a tracking registration −8 to −10 %). One place fuses them on purpose, in
+//! the FMA build only: the bicubic's weights and sums (`warp::madd`, −8 % per registration),
+//! so the two builds' samples differ there by the rounding (~1e-6 of the intensities), and
+//! results by far less than the estimates' own scatter. The gathers (the bilinear warp, the
+//! bicubic samples) stay scalar: LLVM emits vector gathers
 //! only for CPUs it tunes as having fast ones, and a warp with its positions vectorised and its
 //! gather scalar measured slower than the fixed-point loop (380 against 264 µs at 256²). The
 //! samples' vector is reserved for every pixel and pushed to without a growth path
@@ -29,6 +32,9 @@
 //! sums on the stack (issue 16: −4 % per registration). Step 4 runs on the half level, which
 //! the coarse refinement needs anyway: a quarter of the warp, transforms and products of a
 //! full-resolution Step 4 (issue 16: a registration from scratch or from a prior −27 to −30 %).
+//! The fine level's steps converge faster than iteratively reweighted least squares would
+//! once near the solution (Newton's steps for Tukey's loss, `homography::NEWTON_NEAR_PX`), on
+//! key gradients that do not read a fine texture short (`refine::derivative`).
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or
