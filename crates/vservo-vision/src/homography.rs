@@ -388,8 +388,9 @@ pub(crate) enum LensTerm {
 ///
 /// In blocks of [`BLOCK`] samples: first each sample's row `√h·J` and `w·e/√h` into columns
 /// (`h` the Hessian's weight, `w` the gradient's), then `JᵀHJ` and `JᵀWe` as dot products of
-/// whole columns (they vectorise), added to the f64 sums per block to keep their precision. A 9x9 outer product per sample held 90 partial sums,
-/// more than the registers, and took 20 ns a sample (issue 16).
+/// whole columns (they vectorise), added to the f64 sums per block to keep their precision. A
+/// 9x9 outer product per sample held 90 partial sums, more than the registers, and took 20 ns a
+/// sample (issue 16).
 #[allow(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"

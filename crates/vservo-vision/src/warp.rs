@@ -170,7 +170,7 @@ pub(crate) fn bicubic_inside<const FUSED: bool>(img: &[f32], w: usize, x: f32, y
 /// `mul_add` is one instruction, where the compiler does not fuse `a·b + c` on its own (Rust
 /// keeps each rounding); in a build without FMA it would be a call into libm, many times
 /// slower than the two operations. Measured (issue 16): the bicubic's sums fused, a
-/// registration −30 µs (min of 300 calls, 625 → 595 µs).
+/// registration −30 µs (min of 300 calls, 625-631 → 595-601 µs).
 #[inline(always)]
 pub(crate) fn madd<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
     if FUSED { a.mul_add(b, c) } else { a * b + c }
