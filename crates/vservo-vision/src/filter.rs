@@ -390,15 +390,15 @@ fn blur3(
 fn seven_taps(alpha: f32) -> [f32; 4] {
     let norm = 1.0 / (1.0 + 2.0 * alpha);
     let (a, c) = (alpha * norm, norm);
-    let mut k = vec![1.0f32];
+    // The impulse through three passes (the per-frame path: no allocation).
+    let mut k = [0.0f32; 7];
+    k[3] = 1.0;
     for _ in 0..3 {
-        let mut next = vec![0.0f32; k.len() + 2];
-        for (i, &v) in k.iter().enumerate() {
-            next[i] += a * v;
-            next[i + 1] += c * v;
-            next[i + 2] += a * v;
+        let prev = k;
+        for (i, o) in k.iter_mut().enumerate() {
+            let at = |j: usize| prev.get(j).copied().unwrap_or(0.0);
+            *o = c * prev[i] + a * (at(i.wrapping_sub(1)) + at(i + 1));
         }
-        k = next;
     }
     [k[3], k[4], k[5], k[6]]
 }
