@@ -251,47 +251,19 @@ pub(crate) fn refine_homography(
         } else {
             robust_sigma(level, &scratch.samples, gf, of, &mut scratch.abs).max(1e-3)
         };
-        // ∂W/∂d at identity for ΔH = [[1+d0, d1, d2], [d3, 1+d4, d5], [d6/L, d7/L, 1]] at the
-        // (ideal) key point (u, v); ∇f from the similarity's steepest-descent images (columns
-        // 2, 3 are gx, gy).
-        let jh = |sd: [f32; 4], u: f32, v: f32| {
-            let (gx, gy) = (sd[2], sd[3]);
-            let proj = -(gx * u + gy * v);
-            [
-                gx * u,
-                gx * v,
-                gx,
-                gy * u,
-                gy * v,
-                gy,
-                proj * u * inv_l,
-                proj * v * inv_l,
-            ]
-        };
+        let gm = &scratch.grid;
+        let samples = &scratch.samples[..];
+        let step = (gf, of, p.robust, sigma, newton, inv_l);
         let (d, dk, moments) = match radial.filter(|_| estimate_k) {
             None => {
-                let gm = &scratch.grid;
-                let (d, m) =
-                    normal_step::<8>(level, scratch, gf, of, p.robust, sigma, newton, |s, sd| {
-                        let t = s.g as usize;
-                        jh(sd, gm.uu[t], gm.vu[t])
-                    });
+                let (d, m) = normal_step::<8>(level, samples, gm, step);
                 let Some(d) = d else {
                     break;
                 };
                 (d, 0.0, m)
             }
             Some(_) => {
-                let gm = &scratch.grid;
-                let (d9, m) =
-                    normal_step::<9>(level, scratch, gf, of, p.robust, sigma, newton, |s, sd| {
-                        let t = s.g as usize;
-                        let j8 = jh(sd, gm.uu[t], gm.vu[t]);
-                        let mut j = [0.0f32; 9];
-                        j[..8].copy_from_slice(&j8);
-                        j[8] = -(sd[2] * gm.dqx[t] + sd[3] * gm.dqy[t]);
-                        j
-                    });
+                let (d9, m) = normal_step::<9>(level, samples, gm, step);
                 let Some(d9) = d9 else {
                     break;
                 };
@@ -380,61 +352,108 @@ pub(crate) enum LensTerm {
     Fixed(f64),
 }
 
-/// One weighted Gauss-Newton step's solution over `scratch.samples` with the Jacobian row `jac`
-/// of each sample (given its steepest-descent entry), and the photometric moments; `None` for
-/// the step when the normal equations are singular. With `newton` the Hessian weighs each
-/// sample by the robust loss's curvature ([`curvature`]) instead of its weight
-/// ([`NEWTON_NEAR_PX`]); the gradient `JᵀWe` is the same either way.
+/// One weighted Gauss-Newton step's solution over `samples` (`gm` their grid geometry) and
+/// the photometric moments; `None` for the step when the normal equations are singular. `N`
+/// is 8 (the homography `ΔH = [[1+d0, d1, d2], [d3, 1+d4, d5], [d6/L, d7/L, 1]]`, its
+/// Jacobian at identity at the ideal key point `(u, v)`, `∇f` the key's gradient) or 9 (and
+/// the radial coefficient, whose key displacement is `gm.dqx, gm.dqy`). `step` holds the gain
+/// and offset, the weighting and its σ, whether the step is Newton's, and `1/L`. With Newton's
+/// the Hessian weighs each sample by the robust loss's curvature ([`curvature`]) instead of its
+/// weight ([`NEWTON_NEAR_PX`]); the gradient `JᵀWe` is the same either way.
 ///
-/// In blocks of [`BLOCK`] samples: first each sample's row `√h·J` and `w·e/√h` into columns
-/// (`h` the Hessian's weight, `w` the gradient's), then `JᵀHJ` and `JᵀWe` as dot products of
-/// whole columns (they vectorise), added to the f64 sums per block to keep their precision. A
-/// 9x9 outer product per sample held 90 partial sums, more than the registers, and took 20 ns a
-/// sample (issue 16).
-#[allow(
-    clippy::too_many_arguments,
-    reason = "internal; all plain numbers of one call"
-)]
+/// In blocks of [`BLOCK`] samples: first what each sample needs gathered into columns (its
+/// residual, key gradient and geometry), then, in loops over whole columns (they vectorise),
+/// the weights and each sample's row `√h·J` and `w·e/√h` (`h` the Hessian's weight, `w` the
+/// gradient's), then `JᵀHJ` and `JᵀWe` as dot products of whole columns, added to the f64
+/// sums per block to keep their precision. A sample of weight 0 adds 0. Measured (issue 16): a
+/// 9x9 outer product per sample held 90 partial sums, more than the registers, and took 20 ns
+/// a sample; the weights and rows one sample at a time, ~6 ns of the ~7 left. Inlined always
+/// into [`refine_homography`], so that it runs in that one's AVX2 build.
+#[inline(always)]
 fn normal_step<const N: usize>(
     level: &KeyLevel,
-    scratch: &Scratch,
-    gf: f32,
-    of: f32,
-    robust: Robust,
-    sigma: f32,
-    newton: bool,
-    jac: impl Fn(&Sample, [f32; 4]) -> [f32; N],
+    samples: &[Sample],
+    gm: &GridGeometry,
+    (gf, of, robust, sigma, newton, inv_l): (f32, f32, Robust, f32, bool, f32),
 ) -> (Option<[f64; N]>, Moments) {
     let mut hess = [[0.0f64; N]; N];
     let mut rhs = [0.0f64; N];
     let mut cols = [[0.0f32; BLOCK]; N];
     let mut res = [0.0f32; BLOCK];
     let mut moments = Moments::default();
-    for block in scratch.samples.chunks(BLOCK) {
-        let mut m = 0;
-        for s in block {
-            let iu = s.i as usize;
-            let e = gf * s.v + of - level.rkey[iu];
-            let wt = weight(robust, e, sigma);
-            if wt == 0.0 {
-                continue;
+    let mut cur = [0.0f32; BLOCK];
+    let mut key = [0.0f32; BLOCK];
+    let mut gx = [0.0f32; BLOCK];
+    let mut gy = [0.0f32; BLOCK];
+    let mut u = [0.0f32; BLOCK];
+    let mut v = [0.0f32; BLOCK];
+    let mut dqx = [0.0f32; BLOCK];
+    let mut dqy = [0.0f32; BLOCK];
+    let mut wt = [0.0f32; BLOCK];
+    let mut sw = [0.0f32; BLOCK];
+    for block in samples.chunks(BLOCK) {
+        let m = block.len();
+        for (j, s) in block.iter().enumerate() {
+            let (i, t) = (s.i as usize, s.g as usize);
+            cur[j] = s.v;
+            key[j] = level.rkey[i];
+            [_, _, gx[j], gy[j]] = level.sd[i];
+            u[j] = gm.uu[t];
+            v[j] = gm.vu[t];
+            if N == 9 {
+                dqx[j] = gm.dqx[t];
+                dqy[j] = gm.dqy[t];
             }
-            // `√h` of the Hessian's weight `h`, and `res` such that `cols·res` is still `wt·J·e`
-            // (a division only for Newton's steps, where `h` is not `wt`).
-            let (sw, rw) = if newton {
-                let sw = curvature(robust, e, sigma, wt).sqrt();
-                (sw, wt / sw)
-            } else {
-                let sw = wt.sqrt();
-                (sw, sw)
-            };
-            let j = jac(s, level.sd[iu]);
-            for (c, &jr) in cols.iter_mut().zip(&j) {
-                c[m] = sw * jr;
+        }
+        let (cur, key) = (&cur[..m], &key[..m]);
+        let e = &mut res[..m];
+        for ((e, &c), &k) in e.iter_mut().zip(cur).zip(key) {
+            *e = gf * c + of - k;
+        }
+        weights(robust, e, sigma, &mut wt[..m]);
+        // `√h` of the Hessian's weight `h`, and `res` such that `cols·res` is still `wt·J·e`
+        // (a division only for Newton's steps, where `h` is not `wt`).
+        let wt = &wt[..m];
+        let sw = &mut sw[..m];
+        if newton {
+            for ((s, r), &w) in sw.iter_mut().zip(e.iter_mut()).zip(wt) {
+                // A rejected sample (w = 0) has no curvature either (Tukey's formula is
+                // positive again beyond the rejection point).
+                *s = if w > 0.0 {
+                    curvature(robust, *r, sigma, w).sqrt()
+                } else {
+                    0.0
+                };
+                *r *= if *s > 0.0 { w / *s } else { 0.0 };
             }
-            res[m] = rw * e;
-            moments.add(wt, s.v, level.rkey[iu]);
-            m += 1;
+        } else {
+            for ((s, r), &w) in sw.iter_mut().zip(e.iter_mut()).zip(wt) {
+                *s = w.sqrt();
+                *r *= *s;
+            }
+        }
+        moments.add_sums(
+            sum(wt),
+            dot(wt, cur),
+            dot(wt, key),
+            weighted_square(wt, cur),
+            weighted_square(wt, key),
+        );
+        let [c0, c1, c2, c3, c4, c5, c6, c7, rest @ ..] = &mut cols[..] else {
+            unreachable!("N is 8 or 9");
+        };
+        for j in 0..m {
+            let (sgx, sgy) = (sw[j] * gx[j], sw[j] * gy[j]);
+            let (uj, vj) = (u[j], v[j]);
+            let proj = -(sgx * uj + sgy * vj) * inv_l;
+            (c0[j], c1[j], c2[j]) = (sgx * uj, sgx * vj, sgx);
+            (c3[j], c4[j], c5[j]) = (sgy * uj, sgy * vj, sgy);
+            (c6[j], c7[j]) = (proj * uj, proj * vj);
+        }
+        if let [c8, ..] = rest {
+            for j in 0..m {
+                c8[j] = -(sw[j] * gx[j] * dqx[j] + sw[j] * gy[j] * dqy[j]);
+            }
         }
         for r in 0..N {
             let cr = &cols[r][..m];
@@ -445,6 +464,52 @@ fn normal_step<const N: usize>(
         }
     }
     (solve::<N, N>(&hess, &rhs), moments)
+}
+
+/// `wt = ψ(e)/e` of each residual, as [`weight`], in one loop per weighting (it vectorises).
+#[inline(always)]
+fn weights(robust: Robust, e: &[f32], sigma: f32, wt: &mut [f32]) {
+    match robust {
+        Robust::Tukey => {
+            for (w, &e) in wt.iter_mut().zip(e) {
+                *w = weight(Robust::Tukey, e, sigma);
+            }
+        }
+        Robust::Huber => {
+            for (w, &e) in wt.iter_mut().zip(e) {
+                *w = weight(Robust::Huber, e, sigma);
+            }
+        }
+        Robust::None => wt.fill(1.0),
+    }
+}
+
+/// `Σ a` in eight lanes.
+#[inline(always)]
+fn sum(a: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.as_chunks::<8>();
+    for x in ca {
+        for l in 0..8 {
+            acc[l] += x[l];
+        }
+    }
+    acc.iter().sum::<f32>() + ra.iter().sum::<f32>()
+}
+
+/// `Σ w·x²` in eight lanes.
+#[inline(always)]
+fn weighted_square(w: &[f32], x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (cw, rw) = w.as_chunks::<8>();
+    let (cx, rx) = x.as_chunks::<8>();
+    for (a, b) in cw.iter().zip(cx) {
+        for l in 0..8 {
+            acc[l] += a[l] * b[l] * b[l];
+        }
+    }
+    let tail: f32 = rw.iter().zip(rx).map(|(a, b)| a * b * b).sum();
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Samples per block of [`normal_step`]: its f32 dot products stay well within f32's precision
@@ -954,6 +1019,99 @@ mod tests {
                 })
                 .fold(0.0, f64::max);
             assert!(worst < 2e-3, "k {k}: {worst} px");
+        }
+    }
+
+    /// [`normal_step`]'s blocks against the weighted normal equations summed plainly in f64,
+    /// sample by sample: for both weightings of a step (Newton's too), on samples of which some
+    /// lie beyond Tukey's rejection point, which must add nothing (Tukey's curvature formula is
+    /// positive again there), over more than one block.
+    #[test]
+    fn normal_step_solves_the_weighted_equations_and_rejected_samples_add_nothing() {
+        let (w, h) = (64usize, 64usize);
+        let mut level = KeyLevel::new(w, h, 0);
+        // A deterministic scatter of keys, gradients and geometry.
+        let r = |i: usize, k: f32| ((i as f32 * k).sin() * 43758.547).fract();
+        for i in 0..w * h {
+            level.rkey[i] = 20.0 * r(i, 1.3);
+            level.sd[i] = [0.0, 0.0, 10.0 * r(i, 2.1), 10.0 * r(i, 3.7)];
+        }
+        let n = 700;
+        let col = |k: f32| (0..n).map(|t| 100.0 * r(t, k)).collect::<Vec<f32>>();
+        let gm = GridGeometry {
+            x: vec![0.0; n],
+            y: vec![0.0; n],
+            uu: col(4.3),
+            vu: col(5.9),
+            dqx: col(6.1),
+            dqy: col(7.3),
+            a: vec![0.0; n],
+        };
+        let (gf, of, sigma, inv_l) = (1.1f32, 0.5f32, 2.0f32, 1.0f32 / 90.0);
+        // Every seventh residual 20σ: rejected by Tukey's weight.
+        let samples: Vec<Sample> = (0..n)
+            .map(|t| {
+                let i = (t * 5) % (w * h);
+                let e = if t % 7 == 0 { 40.0 } else { 3.0 * r(t, 8.9) };
+                Sample {
+                    i: i as u32,
+                    x: 0,
+                    y: 0,
+                    g: t as u32,
+                    v: (level.rkey[i] + e - of) / gf,
+                }
+            })
+            .collect();
+        for newton in [false, true] {
+            let step = (gf, of, Robust::Tukey, sigma, newton, inv_l);
+            let (got, _) = normal_step::<9>(&level, &samples, &gm, step);
+            let got = got.expect("regular");
+            let mut hess = [[0.0f64; 9]; 9];
+            let mut rhs = [0.0f64; 9];
+            let mut rejected = 0;
+            for s in &samples {
+                let (i, t) = (s.i as usize, s.g as usize);
+                let e = gf * s.v + of - level.rkey[i];
+                let wt = weight(Robust::Tukey, e, sigma);
+                if wt == 0.0 {
+                    rejected += 1;
+                    continue;
+                }
+                let hw = if newton {
+                    curvature(Robust::Tukey, e, sigma, wt)
+                } else {
+                    wt
+                };
+                let (gx, gy) = (f64::from(level.sd[i][2]), f64::from(level.sd[i][3]));
+                let (u, v) = (f64::from(gm.uu[t]), f64::from(gm.vu[t]));
+                let proj = -(gx * u + gy * v) * f64::from(inv_l);
+                let dk = -(gx * f64::from(gm.dqx[t]) + gy * f64::from(gm.dqy[t]));
+                let j = [
+                    gx * u,
+                    gx * v,
+                    gx,
+                    gy * u,
+                    gy * v,
+                    gy,
+                    proj * u,
+                    proj * v,
+                    dk,
+                ];
+                for a in 0..9 {
+                    rhs[a] += f64::from(wt) * j[a] * f64::from(e);
+                    for b in a..9 {
+                        hess[a][b] += f64::from(hw) * j[a] * j[b];
+                    }
+                }
+            }
+            assert_eq!(rejected, n.div_ceil(7));
+            let want = solve::<9, 9>(&hess, &rhs).expect("regular");
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (g - w).abs() <= 1e-4 * w.abs().max(1e-3),
+                    "newton {newton}: {got:?} against {want:?}"
+                );
+            }
         }
     }
 

@@ -740,6 +740,16 @@ impl Moments {
         self.kk += w * k * k;
     }
 
+    /// Adds the sums `Σ wt`, `Σ wt·cur`, `Σ wt·key`, `Σ wt·cur²` and `Σ wt·key²` of a block.
+    #[inline]
+    pub(crate) fn add_sums(&mut self, w: f32, c: f32, k: f32, cc: f32, kk: f32) {
+        self.w += f64::from(w);
+        self.c += f64::from(c);
+        self.k += f64::from(k);
+        self.cc += f64::from(cc);
+        self.kk += f64::from(kk);
+    }
+
     /// The gain and offset of `key ≈ gain·current + offset` that give the weighted current
     /// samples the key's mean and standard deviation; `None` without contrast.
     ///
