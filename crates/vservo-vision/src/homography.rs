@@ -14,8 +14,8 @@ use multiversion::target::target_cfg_f;
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
-    GridGeometry, KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, curvature, grid_bounds,
-    push_reserved, robust_sigma, solve, weight,
+    BLOCK, GridGeometry, KeyLevel, Moments, Params, Robust, Sample, Scratch, Warp, Weighting,
+    add_block, block_weights, grid_bounds, push_reserved, robust_sigma, solve,
 };
 use crate::warp::{bicubic_inside, bicubic_inside_max};
 
@@ -253,17 +253,23 @@ pub(crate) fn refine_homography(
         };
         let gm = &scratch.grid;
         let samples = &scratch.samples[..];
-        let step = (gf, of, p.robust, sigma, newton, inv_l);
+        let weighting = Weighting {
+            robust: p.robust,
+            sigma,
+            newton,
+            gain: gf,
+            offset: of,
+        };
         let (d, dk, moments) = match radial.filter(|_| estimate_k) {
             None => {
-                let (d, m) = normal_step::<8>(level, samples, gm, step);
+                let (d, m) = normal_step::<8>(level, samples, gm, weighting, inv_l);
                 let Some(d) = d else {
                     break;
                 };
                 (d, 0.0, m)
             }
             Some(_) => {
-                let (d9, m) = normal_step::<9>(level, samples, gm, step);
+                let (d9, m) = normal_step::<9>(level, samples, gm, weighting, inv_l);
                 let Some(d9) = d9 else {
                     break;
                 };
@@ -361,20 +367,20 @@ pub(crate) enum LensTerm {
 /// the Hessian weighs each sample by the robust loss's curvature ([`curvature`]) instead of its
 /// weight ([`NEWTON_NEAR_PX`]); the gradient `JᵀWe` is the same either way.
 ///
-/// In blocks of [`BLOCK`] samples: first what each sample needs gathered into columns (its
-/// residual, key gradient and geometry), then, in loops over whole columns (they vectorise),
-/// the weights and each sample's row `√h·J` and `w·e/√h` (`h` the Hessian's weight, `w` the
-/// gradient's), then `JᵀHJ` and `JᵀWe` as dot products of whole columns, added to the f64
-/// sums per block to keep their precision. A sample of weight 0 adds 0. Measured (issue 16): a
-/// 9x9 outer product per sample held 90 partial sums, more than the registers, and took 20 ns
-/// a sample; the weights and rows one sample at a time, ~6 ns of the ~7 left. Inlined always
-/// into [`refine_homography`], so that it runs in that one's AVX2 build.
+/// In blocks of [`BLOCK`] samples ([`block_weights`], [`add_block`]): first what each sample
+/// needs gathered into columns (its values, key gradient and geometry), then, in loops over
+/// whole columns, the weights and each sample's row `√h·J`, then the block's sums. Measured
+/// (issue 16): a 9x9 outer product per sample held 90 partial sums, more than the registers,
+/// and took 20 ns a sample; the weights and rows one sample at a time, ~6 ns of the ~7 left,
+/// in column loops −28 µs a registration (min of 300 calls, 680 → 652 µs). Inlined always into
+/// [`refine_homography`], so that it runs in that one's AVX2 build.
 #[inline(always)]
 fn normal_step<const N: usize>(
     level: &KeyLevel,
     samples: &[Sample],
     gm: &GridGeometry,
-    (gf, of, robust, sigma, newton, inv_l): (f32, f32, Robust, f32, bool, f32),
+    weighting: Weighting,
+    inv_l: f32,
 ) -> (Option<[f64; N]>, Moments) {
     let mut hess = [[0.0f64; N]; N];
     let mut rhs = [0.0f64; N];
@@ -389,7 +395,6 @@ fn normal_step<const N: usize>(
     let mut v = [0.0f32; BLOCK];
     let mut dqx = [0.0f32; BLOCK];
     let mut dqy = [0.0f32; BLOCK];
-    let mut wt = [0.0f32; BLOCK];
     let mut sw = [0.0f32; BLOCK];
     for block in samples.chunks(BLOCK) {
         let m = block.len();
@@ -405,40 +410,8 @@ fn normal_step<const N: usize>(
                 dqy[j] = gm.dqy[t];
             }
         }
-        let (cur, key) = (&cur[..m], &key[..m]);
-        let e = &mut res[..m];
-        for ((e, &c), &k) in e.iter_mut().zip(cur).zip(key) {
-            *e = gf * c + of - k;
-        }
-        weights(robust, e, sigma, &mut wt[..m]);
-        // `√h` of the Hessian's weight `h`, and `res` such that `cols·res` is still `wt·J·e`
-        // (a division only for Newton's steps, where `h` is not `wt`).
-        let wt = &wt[..m];
-        let sw = &mut sw[..m];
-        if newton {
-            for ((s, r), &w) in sw.iter_mut().zip(e.iter_mut()).zip(wt) {
-                // A rejected sample (w = 0) has no curvature either (Tukey's formula is
-                // positive again beyond the rejection point).
-                *s = if w > 0.0 {
-                    curvature(robust, *r, sigma, w).sqrt()
-                } else {
-                    0.0
-                };
-                *r *= if *s > 0.0 { w / *s } else { 0.0 };
-            }
-        } else {
-            for ((s, r), &w) in sw.iter_mut().zip(e.iter_mut()).zip(wt) {
-                *s = w.sqrt();
-                *r *= *s;
-            }
-        }
-        moments.add_sums(
-            sum(wt),
-            dot(wt, cur),
-            dot(wt, key),
-            weighted_square(wt, cur),
-            weighted_square(wt, key),
-        );
+        let (res, sw) = (&mut res[..m], &mut sw[..m]);
+        block_weights(&weighting, &cur[..m], &key[..m], res, sw, &mut moments);
         let [c0, c1, c2, c3, c4, c5, c6, c7, rest @ ..] = &mut cols[..] else {
             unreachable!("N is 8 or 9");
         };
@@ -455,80 +428,9 @@ fn normal_step<const N: usize>(
                 c8[j] = -(sw[j] * gx[j] * dqx[j] + sw[j] * gy[j] * dqy[j]);
             }
         }
-        for r in 0..N {
-            let cr = &cols[r][..m];
-            rhs[r] += f64::from(dot(cr, &res[..m]));
-            for c in r..N {
-                hess[r][c] += f64::from(dot(cr, &cols[c][..m]));
-            }
-        }
+        add_block(&cols, &res[..m], &mut hess, &mut rhs);
     }
     (solve::<N, N>(&hess, &rhs), moments)
-}
-
-/// `wt = ψ(e)/e` of each residual, as [`weight`], in one loop per weighting (it vectorises).
-#[inline(always)]
-fn weights(robust: Robust, e: &[f32], sigma: f32, wt: &mut [f32]) {
-    match robust {
-        Robust::Tukey => {
-            for (w, &e) in wt.iter_mut().zip(e) {
-                *w = weight(Robust::Tukey, e, sigma);
-            }
-        }
-        Robust::Huber => {
-            for (w, &e) in wt.iter_mut().zip(e) {
-                *w = weight(Robust::Huber, e, sigma);
-            }
-        }
-        Robust::None => wt.fill(1.0),
-    }
-}
-
-/// `Σ a` in eight lanes.
-#[inline(always)]
-fn sum(a: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, ra) = a.as_chunks::<8>();
-    for x in ca {
-        for l in 0..8 {
-            acc[l] += x[l];
-        }
-    }
-    acc.iter().sum::<f32>() + ra.iter().sum::<f32>()
-}
-
-/// `Σ w·x²` in eight lanes.
-#[inline(always)]
-fn weighted_square(w: &[f32], x: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (cw, rw) = w.as_chunks::<8>();
-    let (cx, rx) = x.as_chunks::<8>();
-    for (a, b) in cw.iter().zip(cx) {
-        for l in 0..8 {
-            acc[l] += a[l] * b[l] * b[l];
-        }
-    }
-    let tail: f32 = rw.iter().zip(rx).map(|(a, b)| a * b * b).sum();
-    acc.iter().sum::<f32>() + tail
-}
-
-/// Samples per block of [`normal_step`]: its f32 dot products stay well within f32's precision
-/// (as the per-256 flush of [`crate::refine`]'s sums), and its columns in the L1 cache.
-const BLOCK: usize = 256;
-
-/// `Σ a·b` in eight lanes (the compiler vectorises the fixed-width chunks).
-#[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, ra) = a.as_chunks::<8>();
-    let (cb, rb) = b.as_chunks::<8>();
-    for (x, y) in ca.iter().zip(cb) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    acc.iter().sum::<f32>() + tail
 }
 
 /// Samples the current image at `H·q` for the key pixels `q` of the level's grid
@@ -826,6 +728,7 @@ const SIMILARITY_GRID_STEP: usize = 8;
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::refine::{curvature, weight};
 
     /// The least-squares similarity over every pixel of the view whose key point lies in the
     /// key's view (the realism bank's wording of its truth, in this fit's direction), summed
@@ -1063,8 +966,14 @@ mod tests {
             })
             .collect();
         for newton in [false, true] {
-            let step = (gf, of, Robust::Tukey, sigma, newton, inv_l);
-            let (got, _) = normal_step::<9>(&level, &samples, &gm, step);
+            let weighting = Weighting {
+                robust: Robust::Tukey,
+                sigma,
+                newton,
+                gain: gf,
+                offset: of,
+            };
+            let (got, _) = normal_step::<9>(&level, &samples, &gm, weighting, inv_l);
             let got = got.expect("regular");
             let mut hess = [[0.0f64; 9]; 9];
             let mut rhs = [0.0f64; 9];

@@ -668,26 +668,14 @@ pub(crate) fn refine(
         if robust != Robust::None {
             sigma = robust_sigma(level, &scratch.samples, gf, of, &mut scratch.abs).max(1e-3);
         }
-        let mut hess = [[0.0f64; 4]; 4];
-        let mut rhs = [0.0f64; 4];
-        let mut row_h = [[0.0f32; 4]; 4];
-        let mut row_b = [0.0f32; 4];
-        let mut moments = Moments::default();
-        for (k, &Sample { i, v, .. }) in scratch.samples.iter().enumerate() {
-            let i = i as usize;
-            let e = gf * v + of - level.rkey[i];
-            let wt = weight(robust, e, sigma);
-            if wt == 0.0 {
-                continue;
-            }
-            accumulate(&level.sd[i], wt, e, &mut row_h, &mut row_b);
-            moments.add(wt, v, level.rkey[i]);
-            // Flush the f32 partial sums to f64 every 256 samples to keep their precision.
-            if k % 256 == 255 {
-                flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
-            }
-        }
-        flush(&mut row_h, &mut row_b, &mut hess, &mut rhs);
+        let weighting = Weighting {
+            robust,
+            sigma,
+            newton: false,
+            gain: gf,
+            offset: of,
+        };
+        let (hess, rhs, moments) = similarity_sums(level, &scratch.samples, &weighting);
         let d = solve::<4, 4>(&hess, &rhs);
         let Some(d) = d else { break };
         iterations += 1;
@@ -730,16 +718,6 @@ pub(crate) struct Moments {
 }
 
 impl Moments {
-    #[inline]
-    pub(crate) fn add(&mut self, wt: f32, cur: f32, key: f32) {
-        let (w, c, k) = (f64::from(wt), f64::from(cur), f64::from(key));
-        self.w += w;
-        self.c += w * c;
-        self.k += w * k;
-        self.cc += w * c * c;
-        self.kk += w * k * k;
-    }
-
     /// Adds the sums `Σ wt`, `Σ wt·cur`, `Σ wt·key`, `Σ wt·cur²` and `Σ wt·key²` of a block.
     #[inline]
     pub(crate) fn add_sums(&mut self, w: f32, c: f32, k: f32, cc: f32, kk: f32) {
@@ -787,39 +765,187 @@ pub(crate) fn clamp_gain(g: f64) -> f64 {
     g.clamp(1.0 / MAX_GAIN, MAX_GAIN)
 }
 
-/// Adds one weighted sample to `JᵀWJ` (all of it: the square's rows vectorise, where the upper
-/// triangle's ragged rows stayed scalar; [`flush`] reads the upper triangle) and to `JᵀWe`.
+/// `JᵀWJ` (upper triangle) and `JᵀWe` of the similarity's steps over `samples`, `J` the
+/// steepest-descent images `sd`, and the photometric moments, in blocks as the projective
+/// level's (`crate::homography`; [`block_weights`], [`add_block`]). Measured (issue 16):
+/// against a 4x4 outer product and f64 moments per sample, a registration −15 to −20 µs (min
+/// of 300 calls, six runs each: 657-669 → 635-666 µs).
 #[inline(always)]
-pub(crate) fn accumulate<const N: usize>(
-    j: &[f32; N],
-    wt: f32,
-    e: f32,
-    row_h: &mut [[f32; N]; N],
-    row_b: &mut [f32; N],
+fn similarity_sums(
+    level: &KeyLevel,
+    samples: &[Sample],
+    weighting: &Weighting,
+) -> ([[f64; 4]; 4], [f64; 4], Moments) {
+    let mut hess = [[0.0f64; 4]; 4];
+    let mut rhs = [0.0f64; 4];
+    let mut moments = Moments::default();
+    let mut cols = [[0.0f32; BLOCK]; 4];
+    let (mut cur, mut key) = ([0.0f32; BLOCK], [0.0f32; BLOCK]);
+    let (mut res, mut sw) = ([0.0f32; BLOCK], [0.0f32; BLOCK]);
+    for block in samples.chunks(BLOCK) {
+        let m = block.len();
+        for (j, s) in block.iter().enumerate() {
+            let i = s.i as usize;
+            cur[j] = s.v;
+            key[j] = level.rkey[i];
+            [cols[0][j], cols[1][j], cols[2][j], cols[3][j]] = level.sd[i];
+        }
+        let (res, sw) = (&mut res[..m], &mut sw[..m]);
+        block_weights(weighting, &cur[..m], &key[..m], res, sw, &mut moments);
+        for c in &mut cols {
+            for (v, &s) in c.iter_mut().zip(sw.iter()) {
+                *v *= s;
+            }
+        }
+        add_block(&cols, res, &mut hess, &mut rhs);
+    }
+    (hess, rhs, moments)
+}
+
+/// How one step weighs its samples: the robust loss and its σ, whether the step is Newton's
+/// (the Hessian weighed by the loss's curvature, [`curvature`]), and the photometric model
+/// `key ≈ gain·current + offset` of the residuals.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Weighting {
+    pub(crate) robust: Robust,
+    pub(crate) sigma: f32,
+    pub(crate) newton: bool,
+    pub(crate) gain: f32,
+    pub(crate) offset: f32,
+}
+
+/// Samples per block of the normal equations' column loops ([`block_weights`], [`add_block`]):
+/// their f32 dot products stay well within f32's precision, and the columns in the L1 cache.
+pub(crate) const BLOCK: usize = 256;
+
+/// One block of the normal equations' samples, given their `cur`rent and `key` values: the
+/// residuals `e = gain·cur + offset − key`, the weights `wt` ([`weight`]), `sw = √h` of the
+/// Hessian's weight `h` (`wt`, or with Newton's steps the curvature), and `res = wt·e/√h`, so
+/// that columns `sw·J` give `Σ h·JJᵀ` and `Σ wt·J·e`; adds the block to the photometric
+/// moments. In loops over whole columns (they vectorise). A rejected sample (`wt` = 0) gets
+/// `sw = res = 0`: it adds nothing (Tukey's curvature formula is positive again beyond the
+/// rejection point).
+#[inline(always)]
+pub(crate) fn block_weights(
+    weighting: &Weighting,
+    cur: &[f32],
+    key: &[f32],
+    res: &mut [f32],
+    sw: &mut [f32],
+    moments: &mut Moments,
 ) {
-    for (r, row) in row_h.iter_mut().enumerate() {
-        let jr = wt * j[r];
-        row_b[r] += jr * e;
-        for (h, &jc) in row.iter_mut().zip(j) {
-            *h += jr * jc;
+    let Weighting {
+        robust,
+        sigma,
+        newton,
+        gain,
+        offset,
+    } = *weighting;
+    let mut wt = [0.0f32; BLOCK];
+    let wt = &mut wt[..res.len()];
+    for ((e, &c), &k) in res.iter_mut().zip(cur).zip(key) {
+        *e = gain * c + offset - k;
+    }
+    match robust {
+        Robust::Tukey => {
+            for (w, &e) in wt.iter_mut().zip(res.iter()) {
+                *w = weight(Robust::Tukey, e, sigma);
+            }
+        }
+        Robust::Huber => {
+            for (w, &e) in wt.iter_mut().zip(res.iter()) {
+                *w = weight(Robust::Huber, e, sigma);
+            }
+        }
+        Robust::None => wt.fill(1.0),
+    }
+    // A division only for Newton's steps, where `h` is not `wt`.
+    if newton {
+        for ((s, r), &w) in sw.iter_mut().zip(res.iter_mut()).zip(wt.iter()) {
+            *s = if w > 0.0 {
+                curvature(robust, *r, sigma, w).sqrt()
+            } else {
+                0.0
+            };
+            *r *= if *s > 0.0 { w / *s } else { 0.0 };
+        }
+    } else {
+        for ((s, r), &w) in sw.iter_mut().zip(res.iter_mut()).zip(wt.iter()) {
+            *s = w.sqrt();
+            *r *= *s;
+        }
+    }
+    let wt = &*wt;
+    moments.add_sums(
+        lane_sum(wt),
+        dot(wt, cur),
+        dot(wt, key),
+        weighted_square(wt, cur),
+        weighted_square(wt, key),
+    );
+}
+
+/// Adds `JᵀHJ` (upper triangle) and `JᵀWe` of one block to the f64 sums `hess` and `rhs`:
+/// dot products of the weighted columns `cols` (`sw·J`, their first `res.len()` entries) with
+/// each other and with `res` ([`block_weights`]).
+#[inline(always)]
+pub(crate) fn add_block<const N: usize>(
+    cols: &[[f32; BLOCK]; N],
+    res: &[f32],
+    hess: &mut [[f64; N]; N],
+    rhs: &mut [f64; N],
+) {
+    let m = res.len();
+    for r in 0..N {
+        let cr = &cols[r][..m];
+        rhs[r] += f64::from(dot(cr, res));
+        for c in r..N {
+            hess[r][c] += f64::from(dot(cr, &cols[c][..m]));
         }
     }
 }
 
-pub(crate) fn flush<const N: usize>(
-    row_h: &mut [[f32; N]; N],
-    row_b: &mut [f32; N],
-    hess: &mut [[f64; N]; N],
-    rhs: &mut [f64; N],
-) {
-    for r in 0..N {
-        rhs[r] += f64::from(row_b[r]);
-        for c in r..N {
-            hess[r][c] += f64::from(row_h[r][c]);
+/// `Σ a` in eight lanes.
+#[inline(always)]
+fn lane_sum(a: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.as_chunks::<8>();
+    for x in ca {
+        for l in 0..8 {
+            acc[l] += x[l];
         }
     }
-    *row_h = [[0.0; N]; N];
-    *row_b = [0.0; N];
+    acc.iter().sum::<f32>() + ra.iter().sum::<f32>()
+}
+
+/// `Σ a·b` in eight lanes (the compiler vectorises the fixed-width chunks).
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.as_chunks::<8>();
+    let (cb, rb) = b.as_chunks::<8>();
+    for (x, y) in ca.iter().zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `Σ w·x²` in eight lanes.
+#[inline(always)]
+fn weighted_square(w: &[f32], x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (cw, rw) = w.as_chunks::<8>();
+    let (cx, rx) = x.as_chunks::<8>();
+    for (a, b) in cw.iter().zip(cx) {
+        for l in 0..8 {
+            acc[l] += a[l] * b[l] * b[l];
+        }
+    }
+    let tail: f32 = rw.iter().zip(rx).map(|(a, b)| a * b * b).sum();
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Solves the symmetric `M x M` leading block (`M ≤ N`) of the system given by the upper
@@ -899,6 +1025,73 @@ pub(crate) fn half_mask(src: &[bool], w: usize, h: usize, dst: &mut [bool]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`similarity_sums`]'s blocks against the weighted normal equations and moments summed
+    /// plainly in f64, sample by sample, over more than one block, with Huber's weights.
+    #[test]
+    fn similarity_sums_are_the_plain_weighted_sums() {
+        let (w, h) = (64usize, 64usize);
+        let mut level = KeyLevel::new(w, h, 0);
+        let r = |i: usize, k: f32| ((i as f32 * k).sin() * 43758.547).fract();
+        for i in 0..w * h {
+            level.rkey[i] = 20.0 * r(i, 1.3);
+            level.sd[i] = [30.0 * r(i, 2.1), 30.0 * r(i, 3.7), r(i, 4.1), r(i, 5.3)];
+        }
+        let weighting = Weighting {
+            robust: Robust::Huber,
+            sigma: 1.5,
+            newton: false,
+            gain: 0.9,
+            offset: 2.0,
+        };
+        let samples: Vec<Sample> = (0..600)
+            .map(|t| Sample {
+                i: ((t * 7) % (w * h)) as u32,
+                x: 0,
+                y: 0,
+                g: 0,
+                v: 100.0 * r(t, 6.7),
+            })
+            .collect();
+        let (hess, rhs, moments) = similarity_sums(&level, &samples, &weighting);
+        // Each sum and the sum of its terms' magnitudes (the scale of f32's rounding).
+        let (mut want_h, mut want_b) = ([[(0.0f64, 0.0f64); 4]; 4], [(0.0f64, 0.0f64); 4]);
+        let mut want_m = [(0.0f64, 0.0f64); 5];
+        let add = |acc: &mut (f64, f64), x: f64| {
+            acc.0 += x;
+            acc.1 += x.abs();
+        };
+        for s in &samples {
+            let i = s.i as usize;
+            let e = 0.9 * s.v + 2.0 - level.rkey[i];
+            let wt = f64::from(weight(Robust::Huber, e, 1.5));
+            let (c, k) = (f64::from(s.v), f64::from(level.rkey[i]));
+            for (m, x) in want_m.iter_mut().zip([1.0, c, k, c * c, k * k]) {
+                add(m, wt * x);
+            }
+            let j = level.sd[i].map(f64::from);
+            for a in 0..4 {
+                add(&mut want_b[a], wt * j[a] * f64::from(e));
+                for b in a..4 {
+                    add(&mut want_h[a][b], wt * j[a] * j[b]);
+                }
+            }
+        }
+        let close = |g: f64, (w, scale): (f64, f64)| (g - w).abs() <= 1e-6 * scale;
+        for a in 0..4 {
+            assert!(close(rhs[a], want_b[a]), "rhs {rhs:?} against {want_b:?}");
+            for b in a..4 {
+                assert!(
+                    close(hess[a][b], want_h[a][b]),
+                    "{hess:?} against {want_h:?}"
+                );
+            }
+        }
+        let got_m = [moments.w, moments.c, moments.k, moments.cc, moments.kk];
+        for (g, w) in got_m.iter().zip(&want_m) {
+            assert!(close(*g, *w), "moments {got_m:?} against {want_m:?}");
+        }
+    }
 
     #[test]
     fn warp_round_trips_the_feature() {
