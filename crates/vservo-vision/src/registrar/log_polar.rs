@@ -86,48 +86,25 @@ impl LogPolarMap {
     /// `out = (log(|spec|+1) resampled − its mean)`, radially windowed; `logmag` (spectrum
     /// length) is scratch.
     pub(super) fn resample(&self, spec: &[Complex32], logmag: &mut [f32], out: &mut [f32]) {
-        resample(self, spec, logmag, out);
-    }
-}
-
-/// [`LogPolarMap::resample`]. The mean is summed in eight lanes after the taps (issue 16: one
-/// f64 sum carried from tap to tap was a chain of additions as long as the map, ~20 µs at
-/// 64x256).
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn resample(map: &LogPolarMap, spec: &[Complex32], logmag: &mut [f32], out: &mut [f32]) {
-    for &k in &map.bins {
-        let k = k as usize;
-        // |z| as √(re² + im²): `norm()` calls libm's hypot, several times slower.
-        logmag[k] = (spec[k].norm_sqr().sqrt() + 1.0).ln();
-    }
-    for (o, t) in out.iter_mut().zip(&map.taps) {
-        let mut v = 0.0f32;
-        for (&i, &wt) in t.idx.iter().zip(&t.wt) {
-            v += wt * logmag[i as usize];
+        for &k in &self.bins {
+            let k = k as usize;
+            // |z| as √(re² + im²): `norm()` calls libm's hypot, several times slower.
+            logmag[k] = (spec[k].norm_sqr().sqrt() + 1.0).ln();
         }
-        *o = v;
-    }
-    let mean = (lane_sum(out) / out.len() as f64) as f32;
-    for (row, &wr) in out.chunks_exact_mut(map.cols).zip(&map.rad_window) {
-        for v in row {
-            *v = (*v - mean) * wr;
+        let mut sum = 0.0f64;
+        for (o, t) in out.iter_mut().zip(&self.taps) {
+            let mut v = 0.0f32;
+            for (&i, &wt) in t.idx.iter().zip(&t.wt) {
+                v += wt * logmag[i as usize];
+            }
+            *o = v;
+            sum += f64::from(v);
         }
-    }
-}
-
-/// `Σ a` in eight f32 lanes per row of 256 values, the rows' sums in f64.
-#[inline(always)]
-fn lane_sum(a: &[f32]) -> f64 {
-    let mut total = 0.0f64;
-    for block in a.chunks(256) {
-        let mut acc = [0.0f32; 8];
-        let (c, r) = block.as_chunks::<8>();
-        for x in c {
-            for l in 0..8 {
-                acc[l] += x[l];
+        let mean = (sum / out.len() as f64) as f32;
+        for (row, &wr) in out.chunks_exact_mut(self.cols).zip(&self.rad_window) {
+            for v in row {
+                *v = (*v - mean) * wr;
             }
         }
-        total += f64::from(acc.iter().sum::<f32>() + r.iter().sum::<f32>());
     }
-    total
 }
