@@ -153,11 +153,18 @@ impl HighPass {
     /// without, 1 over the view (the blur's `profiles`). `img` holds the weighted values.
     fn normalised_blur(&mut self, img: &mut [f32], weighted: bool, r: usize, alpha: f32) {
         let (w, h) = (self.w, self.h);
-        blur3(img, &mut self.tmp, &mut self.acc, w, h, r, alpha);
         if weighted {
+            blur3(img, &mut self.tmp, &mut self.acc, w, h, r, alpha);
             blur3(&mut self.den, &mut self.tmp, &mut self.acc, w, h, r, alpha);
             divide_by_weight(img, &self.den);
+        } else if r == 0 {
+            // The division in the blur's own pass.
+            self.profiles(r, alpha);
+            let profiles = Some((&self.prof_x[..], &self.prof_y[..]));
+            let scratch = (&mut self.tmp[..], &mut self.acc[..]);
+            seven_tap_passes(img, scratch, (w, h), seven_taps(alpha), profiles);
         } else {
+            blur3(img, &mut self.tmp, &mut self.acc, w, h, r, alpha);
             self.profiles(r, alpha);
             divide_by_profiles(img, &self.prof_x, &self.prof_y);
         }
@@ -208,6 +215,10 @@ impl HighPass {
             let weight = usable.is_some().then_some(&mut self.den[..]);
             let size = (self.w, self.h);
             local_mean_at_half(coarse, planes, src, usable, (dst, weight, size), sigma_half);
+            if usable.is_none() {
+                // `dst = src − mean` already, in the interpolation's pass.
+                return;
+            }
         } else {
             let (r, alpha) = extended_box_for(sigma);
             match usable {
@@ -242,7 +253,8 @@ impl HighPass {
 /// averages of `src` (and of the usable weight) with the half-resolution filter `coarse` at
 /// `sigma_half` (half-resolution px), normalised as [`HighPass::apply`] says, and interpolated
 /// back bilinearly (0 where no usable pixel is near), and under a mask the blurred usable
-/// weight likewise into `weight`. `half` holds `coarse`'s image, `row` is scratch of a row of
+/// weight likewise into `weight`. Without a mask `mean` is `src` minus the local mean, the
+/// high-pass itself ([`upsample_bilinear`]'s `minus`). `half` holds `coarse`'s image, `row` is scratch of a row of
 /// `mean`; `src`, `mean` and `weight` are `w x h` with `w/2 x h/2` the size of `coarse`.
 fn local_mean_at_half(
     coarse: &mut HighPass,
@@ -275,18 +287,29 @@ fn local_mean_at_half(
     }
     coarse.normalised_blur(half, usable.is_some(), r, alpha);
     debug_assert!(w == 2 * w2 && h == 2 * h2);
-    upsample_bilinear(half, (w2, h2), mean, &mut row[..w2]);
+    let minus = usable.is_none().then_some(src);
+    upsample_bilinear(half, (w2, h2), mean, &mut row[..w2], minus);
     if let Some(weight) = weight {
-        upsample_bilinear(&coarse.den, (w2, h2), weight, &mut row[..w2]);
+        upsample_bilinear(&coarse.den, (w2, h2), weight, &mut row[..w2], None);
     }
 }
 
 /// Bilinear interpolation of the `w2 x h2` image `half` of 2x2 averages onto the `2·w2 x
 /// 2·h2` pixels it averaged (`out`): pixel `2i` sits a quarter of a half pixel before half
-/// pixel `i`, `2i + 1` a quarter after (weights 1/4 and 3/4), the border clamped. `row` is
-/// scratch of `w2`.
+/// pixel `i`, `2i + 1` a quarter after (weights 1/4 and 3/4), the border clamped; with
+/// `minus`, `out = minus − that interpolation` (the high-pass's subtraction, in the same
+/// pass). `row` is scratch of `w2`. Per output row, the two half rows blended first, then
+/// the pairs of outputs of each half pixel, the two ends apart, so that the inner loop reads
+/// its neighbours without a clamp (it vectorises). Measured (issue 16, `perf` of the bench
+/// pair): 3.0 % of a registration for the interpolation alone, 1.5 % now with the subtraction.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn upsample_bilinear(half: &[f32], (w2, h2): (usize, usize), out: &mut [f32], row: &mut [f32]) {
+fn upsample_bilinear(
+    half: &[f32],
+    (w2, h2): (usize, usize),
+    out: &mut [f32],
+    row: &mut [f32],
+    minus: Option<&[f32]>,
+) {
     let w = 2 * w2;
     for y in 0..2 * h2 {
         let j = y / 2;
@@ -301,10 +324,25 @@ fn upsample_bilinear(half: &[f32], (w2, h2): (usize, usize), out: &mut [f32], ro
         }
         let orow = &mut out[y * w..(y + 1) * w];
         let pairs = orow.as_chunks_mut::<2>().0;
-        pairs[0] = [row[0], 0.75 * row[0] + 0.25 * row[1.min(w2 - 1)]];
-        for (i, p) in pairs.iter_mut().enumerate().skip(1) {
-            let (l, c, r) = (row[i - 1], row[i], row[(i + 1).min(w2 - 1)]);
-            *p = [0.25 * l + 0.75 * c, 0.75 * c + 0.25 * r];
+        let pair = |i: usize| {
+            let (l, c, r) = (row[i.saturating_sub(1)], row[i], row[(i + 1).min(w2 - 1)]);
+            [0.25 * l + 0.75 * c, 0.75 * c + 0.25 * r]
+        };
+        let ends = [0, w2 - 1];
+        for i in ends {
+            pairs[i] = pair(i);
+        }
+        if w2 > 2 {
+            let (l, c, r) = (&row[..w2 - 2], &row[1..w2 - 1], &row[2..]);
+            let inner = pairs[1..w2 - 1].iter_mut().zip(l.iter().zip(c).zip(r));
+            for (p, ((&l, &c), &r)) in inner {
+                *p = [0.25 * l + 0.75 * c, 0.75 * c + 0.25 * r];
+            }
+        }
+        if let Some(m) = minus {
+            for (o, &s) in orow.iter_mut().zip(&m[y * w..(y + 1) * w]) {
+                *o = s - *o;
+            }
         }
     }
 }
@@ -379,7 +417,7 @@ fn blur3(
     alpha: f32,
 ) {
     if r == 0 {
-        seven_tap_passes(img, tmp, w, h, seven_taps(alpha));
+        seven_tap_passes(img, (tmp, acc), (w, h), seven_taps(alpha), None);
     } else {
         box3(img, tmp, acc, w, h, r, alpha);
     }
@@ -403,41 +441,68 @@ fn seven_taps(alpha: f32) -> [f32; 4] {
     [k[3], k[4], k[5], k[6]]
 }
 
-/// [`blur3`] for radius 0: the seven taps `k` ([`seven_taps`]) down the columns into `tmp`,
-/// then along the rows back into `img`, zeros beyond the border. Measured at 256² (issue 16,
-/// the band-pass of σ = 8 and 1 px): one pass per axis where the three passes of three taps
-/// took six: a registration −15 µs (min of 300 calls, 641 → 625 µs).
+/// [`blur3`] for radius 0: the seven taps `k` ([`seven_taps`]) down the columns, then along
+/// the rows, zeros beyond the border, and with `profiles` ([`HighPass::profiles`]) each output
+/// divided by `prof_x(x)·prof_y(y)` ([`divide_by_profiles`]), in one pass over the image: each
+/// row is filtered down its column into `col` (`acc`) and then along itself back into `img`;
+/// the three original rows above it that the next rows still read are kept in `tmp` (a ring of
+/// three rows). Measured at 256² (issue 16, the band-pass of σ = 8 and 1 px): one pass per
+/// axis where the three passes of three taps took six, a registration −15 µs (min of 300
+/// calls, 641 → 625 µs); in one pass with the division, 5.3 → 4.5 % of a registration (`perf`
+/// of the bench pair).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn seven_tap_passes(img: &mut [f32], tmp: &mut [f32], w: usize, h: usize, k: [f32; 4]) {
+fn seven_tap_passes(
+    img: &mut [f32],
+    (tmp, col): (&mut [f32], &mut [f32]),
+    (w, h): (usize, usize),
+    k: [f32; 4],
+    profiles: Option<(&[f32], &[f32])>,
+) {
+    let col = &mut col[..w];
     for y in 0..h {
-        let out = &mut tmp[y * w..(y + 1) * w];
-        if y >= 3 && y + 3 < h {
-            let row = |d: isize| &img[(y as isize + d) as usize * w..][..w];
-            let (u3, u2, u1, m, d1, d2, d3) =
-                (row(-3), row(-2), row(-1), row(0), row(1), row(2), row(3));
-            for x in 0..w {
-                out[x] = k[0] * m[x]
-                    + k[1] * (u1[x] + d1[x])
-                    + k[2] * (u2[x] + d2[x])
-                    + k[3] * (u3[x] + d3[x]);
-            }
-            continue;
-        }
-        for (o, &v) in out.iter_mut().zip(&img[y * w..(y + 1) * w]) {
-            *o = k[0] * v;
-        }
-        for (d, &kd) in k.iter().enumerate().skip(1) {
-            for yy in [y.wrapping_sub(d), y + d] {
-                if yy < h {
-                    for (o, &v) in out.iter_mut().zip(&img[yy * w..(yy + 1) * w]) {
-                        *o += kd * v;
+        {
+            // The original row `yy`: below `y` from the ring, from `y` on still in `img`.
+            let row = |yy: usize| -> &[f32] {
+                if yy < y {
+                    &tmp[(yy % 3) * w..][..w]
+                } else {
+                    &img[yy * w..][..w]
+                }
+            };
+            if y >= 3 && y + 3 < h {
+                let (u3, u2, u1, m) = (row(y - 3), row(y - 2), row(y - 1), row(y));
+                let (d1, d2, d3) = (row(y + 1), row(y + 2), row(y + 3));
+                for x in 0..w {
+                    col[x] = k[0] * m[x]
+                        + k[1] * (u1[x] + d1[x])
+                        + k[2] * (u2[x] + d2[x])
+                        + k[3] * (u3[x] + d3[x]);
+                }
+            } else {
+                for (o, &v) in col.iter_mut().zip(row(y)) {
+                    *o = k[0] * v;
+                }
+                for (d, &kd) in k.iter().enumerate().skip(1) {
+                    for yy in [y.wrapping_sub(d), y + d] {
+                        if yy < h {
+                            for (o, &v) in col.iter_mut().zip(row(yy)) {
+                                *o += kd * v;
+                            }
+                        }
                     }
                 }
             }
         }
-    }
-    for (row, out) in tmp.chunks_exact(w).zip(img.chunks_exact_mut(w)) {
-        seven_tap_line(row, out, k);
+        // Row `y − 3`'s slot takes row `y`: the rows after it read `y − 2` on.
+        let out = &mut img[y * w..(y + 1) * w];
+        tmp[(y % 3) * w..][..w].copy_from_slice(out);
+        seven_tap_line(col, out, k);
+        if let Some((prof_x, prof_y)) = profiles {
+            let py = prof_y[y];
+            for (d, &px) in out.iter_mut().zip(prof_x) {
+                *d /= px * py;
+            }
+        }
     }
 }
 
@@ -782,6 +847,69 @@ mod tests {
         }
         // An odd side keeps the full-resolution blur.
         assert!(HighPass::new(97, 80).coarse.is_none());
+    }
+
+    /// [`upsample_bilinear`] against the bilinear interpolation of the half pixels written out
+    /// per pixel (pixel `2i` a quarter of a half pixel before half pixel `i`, `2i + 1` a
+    /// quarter after, the border clamped), for views down to one or two half pixels a side;
+    /// with `minus`, exactly `minus` minus that.
+    #[test]
+    fn the_upsampling_is_the_bilinear_interpolation_of_the_half_pixels() {
+        for (w2, h2) in [(7usize, 5usize), (2, 3), (1, 2), (16, 16)] {
+            let half: Vec<f32> = (0..w2 * h2).map(|i| ((i * 37) % 11) as f32 - 3.0).collect();
+            let (w, h) = (2 * w2, 2 * h2);
+            let (mut out, mut row) = (vec![0.0; w * h], vec![0.0; w2]);
+            upsample_bilinear(&half, (w2, h2), &mut out, &mut row, None);
+            // The half pixel of output pixel `p` and its neighbour on the side of `p`.
+            let taps = |p: usize, n: usize| {
+                let i = p / 2;
+                let j = if p.is_multiple_of(2) {
+                    i.saturating_sub(1)
+                } else {
+                    (i + 1).min(n - 1)
+                };
+                (i, j)
+            };
+            for y in 0..h {
+                let (iy, jy) = taps(y, h2);
+                for x in 0..w {
+                    let (ix, jx) = taps(x, w2);
+                    let at = |xx: usize, yy: usize| half[yy * w2 + xx];
+                    let near = 0.75 * at(ix, iy) + 0.25 * at(ix, jy);
+                    let far = 0.75 * at(jx, iy) + 0.25 * at(jx, jy);
+                    let want = 0.75 * near + 0.25 * far;
+                    let got = out[y * w + x];
+                    assert!(
+                        (got - want).abs() <= 1e-5,
+                        "{w2}x{h2} at ({x}, {y}): {got} vs {want}"
+                    );
+                }
+            }
+            let src: Vec<f32> = (0..w * h).map(|i| (i % 13) as f32).collect();
+            let mut minus = vec![0.0; w * h];
+            upsample_bilinear(&half, (w2, h2), &mut minus, &mut row, Some(&src));
+            for ((m, s), o) in minus.iter().zip(&src).zip(&out) {
+                assert_eq!(m.to_bits(), (s - o).to_bits());
+            }
+        }
+    }
+
+    /// The unmasked low-pass of radius 0, whose division by the blur's profiles runs in the
+    /// blur's own pass, is exactly [`blur3`] followed by [`divide_by_profiles`].
+    #[test]
+    fn the_fused_division_is_the_blur_divided_by_its_profiles() {
+        for (w, h) in [(40usize, 23usize), (9, 2), (5, 7)] {
+            let img: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 61) as f32).collect();
+            let alpha = 0.3;
+            let mut filter = HighPass::new_single(w, h);
+            let mut fused = img.clone();
+            filter.normalised_blur(&mut fused, false, 0, alpha);
+            let mut plain = img.clone();
+            let (mut tmp, mut acc) = (vec![0.0; w * h], vec![0.0; w.max(h)]);
+            blur3(&mut plain, &mut tmp, &mut acc, w, h, 0, alpha);
+            divide_by_profiles(&mut plain, &filter.prof_x, &filter.prof_y);
+            assert_eq!(fused, plain, "{w}x{h}");
+        }
     }
 
     #[test]
