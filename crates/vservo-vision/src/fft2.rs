@@ -20,6 +20,8 @@ pub(crate) struct RealFft2 {
     col_fwd: Arc<dyn Fft<f32>>,
     col_inv: Arc<dyn Fft<f32>>,
     rows: Vec<Complex32>,
+    /// One row's half spectrum ([`RealFft2::forward_columns`]).
+    row: Vec<Complex32>,
     scratch: Vec<Complex32>,
 }
 
@@ -47,6 +49,7 @@ impl RealFft2 {
             col_fwd,
             col_inv,
             rows: vec![Complex32::new(0.0, 0.0); wc * h],
+            row: vec![Complex32::new(0.0, 0.0); wc],
             scratch: vec![Complex32::new(0.0, 0.0); scratch_len],
         }
     }
@@ -72,6 +75,31 @@ impl RealFft2 {
         }
         // Cache-blocked: an element-by-element transpose was ~12 % of a registration (issue 16).
         transpose::transpose(&self.rows, spec, wc, h);
+        self.col_fwd.process_with_scratch(spec, &mut self.scratch);
+    }
+
+    /// [`RealFft2::forward`] for the columns `kx < columns` of the spectrum only (at most
+    /// `w/2 + 1`): what a caller needs of the low frequencies (the log-polar map's band reads
+    /// only them). The other columns of `spec` are left as they were. The row transforms are
+    /// the same; the transpose and the column transforms are `columns` of `w/2 + 1`.
+    pub(crate) fn forward_columns(
+        &mut self,
+        input: &mut [f32],
+        spec: &mut [Complex32],
+        columns: usize,
+    ) {
+        let (w, h, wc) = (self.w, self.h, self.wc);
+        let n = columns.min(wc);
+        debug_assert_eq!(input.len(), w * h);
+        debug_assert_eq!(spec.len(), wc * h);
+        for (row_in, kept) in input.chunks_exact_mut(w).zip(self.rows.chunks_exact_mut(n)) {
+            let _ = self
+                .r2c
+                .process_with_scratch(row_in, &mut self.row, &mut self.scratch);
+            kept.copy_from_slice(&self.row[..n]);
+        }
+        let spec = &mut spec[..n * h];
+        transpose::transpose(&self.rows[..n * h], spec, n, h);
         self.col_fwd.process_with_scratch(spec, &mut self.scratch);
     }
 
@@ -141,6 +169,31 @@ mod tests {
             }
         }
         (re, im)
+    }
+
+    /// [`RealFft2::forward_columns`] is [`RealFft2::forward`] on its columns and leaves the
+    /// others as they were.
+    #[test]
+    fn forward_columns_is_forward_on_those_columns() {
+        for &(w, h, n) in &[(16usize, 12usize, 5usize), (15, 8, 8), (32, 32, 17)] {
+            let img: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 251) as f32).collect();
+            let mut fft = RealFft2::new(w, h);
+            let mut full = vec![Complex32::new(0.0, 0.0); fft.spec_len()];
+            fft.forward(&mut img.clone(), &mut full);
+            let marker = Complex32::new(-7.0, 3.0);
+            let mut part = vec![marker; fft.spec_len()];
+            fft.forward_columns(&mut img.clone(), &mut part, n);
+            for (k, (p, f)) in part.iter().zip(&full).enumerate() {
+                if k / h < n {
+                    assert!(
+                        (p - f).norm() <= 1e-3 * f.norm().max(1.0),
+                        "{w}x{h} bin {k}"
+                    );
+                } else {
+                    assert_eq!(*p, marker, "{w}x{h} bin {k} beyond the columns");
+                }
+            }
+        }
     }
 
     #[test]

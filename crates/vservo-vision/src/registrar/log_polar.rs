@@ -20,6 +20,8 @@ pub(super) struct LogPolarMap {
     taps: Vec<Tap>,
     /// The spectrum bins some tap reads.
     bins: Vec<u32>,
+    /// The columns `kx < columns` of the half spectrum hold them.
+    columns: usize,
     /// Hann window over the rows (radii).
     rad_window: Vec<f32>,
     cols: usize,
@@ -73,14 +75,22 @@ impl LogPolarMap {
                 });
             }
         }
-        let bins = (0..spec_len as u32).filter(|&k| used[k as usize]).collect();
+        let bins: Vec<u32> = (0..spec_len as u32).filter(|&k| used[k as usize]).collect();
+        let columns = bins.last().map_or(0, |&k| k as usize / h + 1);
         Self {
             taps,
             bins,
+            columns,
             rad_window: hann(lr).into_iter().map(|v| v as f32).collect(),
             cols: lc,
             dlog,
         }
+    }
+
+    /// The columns `kx < columns()` of the half spectrum are all [`LogPolarMap::resample`] reads
+    /// (`crate::fft2::RealFft2::forward_columns`).
+    pub(super) fn columns(&self) -> usize {
+        self.columns
     }
 
     /// `out = (log(|spec|+1) resampled − its mean)`, radially windowed; `logmag` (spectrum

@@ -572,6 +572,7 @@ impl Registrar {
     fn prepare_key(&mut self) {
         self.key_lp_zoom_ready = false;
         window_into(&self.levels[0].key, None, &self.masked_hann, &mut self.real);
+        // All of it: the translation-only POC (`translate`) correlates with it.
         self.fft.forward(&mut self.real, &mut self.key_spec);
         self.log_polar_spectrum(true);
         window_into(
@@ -632,7 +633,10 @@ impl Registrar {
         self.cur_r_sigma = f64::NAN;
         // Steps 1-3: log-polar POC of the log magnitude spectra.
         window_into(&self.cur, None, &self.masked_hann, &mut self.real);
-        self.fft.forward(&mut self.real, &mut self.spec);
+        // Only the columns the log-polar map reads: nothing after it reads this spectrum.
+        let columns = self.lp_map.columns();
+        self.fft
+            .forward_columns(&mut self.real, &mut self.spec, columns);
         self.log_polar_spectrum(false);
         cross_power(
             &self.key_lp_spec,
