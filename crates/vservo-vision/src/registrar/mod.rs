@@ -27,7 +27,7 @@ use crate::warp::warp_bilinear;
 use crate::{ImageView, VisionError};
 use log_polar::LogPolarMap;
 use step4::Step4;
-use window::{hann, hann_at_len, separable, tukey, window_into};
+use window::{hann, hann_at_len, separable, tukey, window_into, window_separable_into};
 
 /// Smallest accepted image side, in pixels.
 pub const MIN_SIZE: usize = 32;
@@ -265,6 +265,9 @@ pub struct Registrar {
     /// Separable Hann window, `w * h`, symmetric about the pixel centre (N−1)/2 so that a
     /// 180° rotation about the centre commutes with windowing.
     hann: Vec<f32>,
+    /// Its factors along x and y (Steps 1-3 without a mask: `window_separable_into`).
+    hann_x: Vec<f32>,
+    hann_y: Vec<f32>,
     /// `hann` times the taper of the caller's mask ([`Registrar::set_mask`]); `hann` without.
     masked_hann: Vec<f32>,
     /// A Hann window over the central `1/ZOOM_IN_SPACING` of each side, zero outside: the
@@ -479,6 +482,8 @@ impl Registrar {
             masked_taper: taper.clone(),
             taper,
             hann: win,
+            hann_x: hann(w).into_iter().map(|v| v as f32).collect(),
+            hann_y: hann(h).into_iter().map(|v| v as f32).collect(),
             keep: vec![1.0; w * h],
             keep_tmp: vec![1.0; w * h],
             cur_usable: vec![true; w * h],
@@ -632,7 +637,12 @@ impl Registrar {
         self.load(current)?;
         self.cur_r_sigma = f64::NAN;
         // Steps 1-3: log-polar POC of the log magnitude spectra.
-        window_into(&self.cur, None, &self.masked_hann, &mut self.real);
+        if self.has_mask {
+            window_into(&self.cur, None, &self.masked_hann, &mut self.real);
+        } else {
+            // The window's two factors: the 2-D window is not read.
+            window_separable_into(&self.cur, &self.hann_x, &self.hann_y, &mut self.real);
+        }
         // Only the columns the log-polar map reads: nothing after it reads this spectrum.
         let columns = self.lp_map.columns();
         self.fft
