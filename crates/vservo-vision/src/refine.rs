@@ -408,18 +408,34 @@ pub(crate) fn quality(
     );
     let (w, h) = (level.w, level.h);
     let mut acc = [[0.0f64; 6]; B * B];
+    // The samples come row by row, so runs of them fall in one block: each run is summed in
+    // registers and added to its block's sums once (a sum through `acc[blk]` per sample made
+    // every addition wait for the store of the one before).
+    let (mut run, mut run_blk) = ([0.0f64; 6], usize::MAX);
     for &Sample { i, x, y, v, .. } in &scratch.samples {
         let i = i as usize;
-        let blk = (usize::from(y) * B / h) * B + usize::from(x) * B / w;
+        let blk = quality_block::<B>(usize::from(x), usize::from(y), w, h);
+        if blk != run_blk {
+            if let Some(a) = acc.get_mut(run_blk) {
+                for (s, r) in a.iter_mut().zip(&run) {
+                    *s += r;
+                }
+            }
+            (run, run_blk) = ([0.0; 6], blk);
+        }
         let f = f64::from(level.key[i]);
         let g = f64::from(v);
-        let a = &mut acc[blk];
-        a[0] += 1.0;
-        a[1] += f;
-        a[2] += g;
-        a[3] += f * f;
-        a[4] += g * g;
-        a[5] += f * g;
+        run[0] += 1.0;
+        run[1] += f;
+        run[2] += g;
+        run[3] += f * f;
+        run[4] += g * g;
+        run[5] += f * g;
+    }
+    if let Some(a) = acc.get_mut(run_blk) {
+        for (s, r) in a.iter_mut().zip(&run) {
+            *s += r;
+        }
     }
     let corr = |a: &[f64; 6], min_n: f64| -> f64 {
         let n = a[0];
@@ -450,6 +466,17 @@ pub(crate) fn quality(
         block_zncc: 0.5 * (blocks[B * B / 2 - 1] + blocks[B * B / 2]),
         overlap: scratch.samples.len() as f64 / total.max(1) as f64,
     }
+}
+
+/// The block `⌊B·y/h⌋·B + ⌊B·x/w⌋` of [`quality`]'s `B x B` grid that pixel `(x, y)` of a
+/// `w x h` view falls in, by comparisons (`⌊B·x/w⌋ ≥ k` ⇔ `B·x ≥ k·w`): a division per sample
+/// was most of that loop.
+#[inline(always)]
+fn quality_block<const B: usize>(x: usize, y: usize, w: usize, h: usize) -> usize {
+    let (bx, by) = (B * x, B * y);
+    (1..B)
+        .map(|k| usize::from(by >= k * h) * B + usize::from(bx >= k * w))
+        .sum()
 }
 
 /// The refinement grid's first key row and column `m` (`margin.0`, at least 1 and at most a
@@ -1025,6 +1052,17 @@ pub(crate) fn half_mask(src: &[bool], w: usize, h: usize, dst: &mut [bool]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_quality_block_is_the_divisions_block() {
+        for (w, h) in [(256usize, 256usize), (97, 61), (4, 5), (640, 480)] {
+            for y in 0..h {
+                for x in 0..w {
+                    assert_eq!(quality_block::<4>(x, y, w, h), (y * 4 / h) * 4 + x * 4 / w);
+                }
+            }
+        }
+    }
 
     /// [`similarity_sums`]'s blocks against the weighted normal equations and moments summed
     /// plainly in f64, sample by sample, over more than one block, with Huber's weights.
