@@ -18,8 +18,8 @@ struct Tap {
 #[derive(Debug, Clone)]
 pub(super) struct LogPolarMap {
     taps: Vec<Tap>,
-    /// The spectrum bins some tap reads.
-    bins: Vec<u32>,
+    /// The spectrum bins some tap reads, as runs `start..end` of consecutive bins.
+    runs: Vec<(u32, u32)>,
     /// The columns `kx < columns` of the half spectrum hold them.
     columns: usize,
     /// Hann window over the rows (radii).
@@ -75,11 +75,19 @@ impl LogPolarMap {
                 });
             }
         }
-        let bins: Vec<u32> = (0..spec_len as u32).filter(|&k| used[k as usize]).collect();
-        let columns = bins.last().map_or(0, |&k| k as usize / h + 1);
+        let mut runs: Vec<(u32, u32)> = Vec::new();
+        for k in (0..spec_len).filter(|&k| used[k]) {
+            match runs.last_mut() {
+                Some((_, end)) if *end as usize == k => *end += 1,
+                _ => runs.push((k as u32, k as u32 + 1)),
+            }
+        }
+        let columns = runs
+            .last()
+            .map_or(0, |&(_, end)| (end as usize - 1) / h + 1);
         Self {
             taps,
-            bins,
+            runs,
             columns,
             rad_window: hann(lr).into_iter().map(|v| v as f32).collect(),
             cols: lc,
@@ -96,11 +104,7 @@ impl LogPolarMap {
     /// `out = (log(|spec|+1) resampled − its mean)`, radially windowed; `logmag` (spectrum
     /// length) is scratch.
     pub(super) fn resample(&self, spec: &[Complex32], logmag: &mut [f32], out: &mut [f32]) {
-        for &k in &self.bins {
-            let k = k as usize;
-            // |z| as √(re² + im²): `norm()` calls libm's hypot, several times slower.
-            logmag[k] = (spec[k].norm_sqr().sqrt() + 1.0).ln();
-        }
+        log_magnitudes(spec, &self.runs, logmag);
         let mut sum = 0.0f64;
         for (o, t) in out.iter_mut().zip(&self.taps) {
             let mut v = 0.0f32;
@@ -116,5 +120,72 @@ impl LogPolarMap {
                 *v = (*v - mean) * wr;
             }
         }
+    }
+}
+
+/// `logmag[k] = ln(|spec[k]| + 1)` over the bins of `runs`, in loops over whole runs (they
+/// vectorise: |z| as √(re² + im²) and [`ln_at_least_one`]). Measured (issue 16, `perf` of the
+/// bench pair): libm's `logf` bin by bin was 2.2 % of a registration, these loops are 0.85 %.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn log_magnitudes(spec: &[Complex32], runs: &[(u32, u32)], logmag: &mut [f32]) {
+    for &(start, end) in runs {
+        let (start, end) = (start as usize, end as usize);
+        for (l, z) in logmag[start..end].iter_mut().zip(&spec[start..end]) {
+            *l = ln_at_least_one(z.norm_sqr().sqrt() + 1.0);
+        }
+    }
+}
+
+/// `ln x` for `x ≥ 1` (what `ln(|z| + 1)` takes), within a few f32 ulps, without a call
+/// (libm's `logf` is a call per bin, which no loop vectorises): `x = m·2ᵉ` with `m` in
+/// `[√½, √2)`, `ln m = 2·atanh(s)`, `s = (m − 1)/(m + 1)` (|s| ≤ 0.172), summed to `s⁹`
+/// (the next term is below 1e-9). Not finite: `x` itself.
+#[inline(always)]
+fn ln_at_least_one(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let mut e = (bits >> 23) as i32 - 127;
+    let mut m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    if m > std::f32::consts::SQRT_2 {
+        m *= 0.5;
+        e += 1;
+    }
+    let s = (m - 1.0) / (m + 1.0);
+    let s2 = s * s;
+    let series = 1.0 + s2 * (1.0 / 3.0 + s2 * (1.0 / 5.0 + s2 * (1.0 / 7.0 + s2 * (1.0 / 9.0))));
+    let ln = e as f32 * std::f32::consts::LN_2 + 2.0 * s * series;
+    if x.is_finite() { ln } else { x }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`ln_at_least_one`] against `f32::ln` from 1 to the largest f32, and at infinity and
+    /// NaN.
+    #[test]
+    fn the_fast_logarithm_is_ln_within_a_few_ulps() {
+        let mut x = 1.0f32;
+        while x.is_finite() {
+            // Either side of the reduction's √2 boundary too.
+            let r2 = std::f32::consts::SQRT_2;
+            for v in [
+                x,
+                x * 1.000_123,
+                x * r2 * 0.999_999,
+                x * r2 * 1.000_001,
+                x * 1.732,
+            ] {
+                if !v.is_finite() {
+                    continue;
+                }
+                let (got, want) = (ln_at_least_one(v), v.ln());
+                // A few ulps of ln x, and of ln 2 near x = 1 where ln x → 0.
+                let tol = 4.0 * f32::EPSILON * want.abs().max(std::f32::consts::LN_2);
+                assert!((got - want).abs() <= tol, "ln {v}: {got} against {want}");
+            }
+            x *= 1.07;
+        }
+        assert!(ln_at_least_one(f32::INFINITY).is_infinite());
+        assert!(ln_at_least_one(f32::NAN).is_nan());
     }
 }
