@@ -934,7 +934,7 @@ mod tests {
         let (w, h) = (64usize, 64usize);
         let mut level = KeyLevel::new(w, h, 0);
         // A deterministic scatter of keys, gradients and geometry.
-        let r = |i: usize, k: f32| ((i as f32 * k).sin() * 43758.547).fract();
+        let r = crate::refine::test_scatter;
         for i in 0..w * h {
             level.rkey[i] = 20.0 * r(i, 1.3);
             level.sd[i] = [0.0, 0.0, 10.0 * r(i, 2.1), 10.0 * r(i, 3.7)];

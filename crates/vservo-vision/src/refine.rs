@@ -1049,6 +1049,13 @@ pub(crate) fn half_mask(src: &[bool], w: usize, h: usize, dst: &mut [bool]) {
     }
 }
 
+/// A deterministic scatter in (−1, 1) of sample `i` for the tests' synthetic normal equations
+/// (`k` picks the sequence).
+#[cfg(test)]
+pub(crate) fn test_scatter(i: usize, k: f32) -> f32 {
+    ((i as f32 * k).sin() * 43758.547).fract()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1070,7 +1077,7 @@ mod tests {
     fn similarity_sums_are_the_plain_weighted_sums() {
         let (w, h) = (64usize, 64usize);
         let mut level = KeyLevel::new(w, h, 0);
-        let r = |i: usize, k: f32| ((i as f32 * k).sin() * 43758.547).fract();
+        let r = test_scatter;
         for i in 0..w * h {
             level.rkey[i] = 20.0 * r(i, 1.3);
             level.sd[i] = [30.0 * r(i, 2.1), 30.0 * r(i, 3.7), r(i, 4.1), r(i, 5.3)];
