@@ -34,7 +34,11 @@
 //! full-resolution Step 4 (issue 16: a registration from scratch or from a prior −27 to −30 %).
 //! The fine level's steps converge faster than iteratively reweighted least squares would
 //! once near the solution (Newton's steps for Tukey's loss, `homography::NEWTON_NEAR_PX`), on
-//! key gradients that do not read a fine texture short (`refine::derivative`).
+//! key gradients that do not read a fine texture short (`refine::derivative`). The normal
+//! equations run in blocks of columns (`refine::block_weights`, `refine::add_block`: weights,
+//! rows and moments in vector loops), and Steps 1-3 transform only the spectrum's columns the
+//! log-polar band reads (`fft2::RealFft2::forward_columns`), their log magnitudes without a libm
+//! call per bin (issue 16: −14 % per registration together).
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or
