@@ -340,13 +340,14 @@ pub(crate) fn refine_homography(
 
 /// The largest corner displacement (px) of a step after which [`refine_homography`]'s steps
 /// are Newton's for the robust loss: the Hessian weighs each sample by the loss's curvature
-/// `ψ'(e)` ([`curvature`]) instead of the weight `ψ(e)/e` of iteratively reweighted least
-/// squares. Both converge to the same solution (where `Σ ψ(e)·J = 0`); IRLS's steps towards it
-/// shrink only linearly, by about `1 − E[ψ']/E[ψ/e]` each (Tukey's: 0.35 per step on the bench
-/// pair, 4 steps to the tolerance; Newton's: 3). Not from the start: far from the solution the
-/// curvature of Tukey's loss is negative over much of the residuals, and a lens 0.06 off
-/// (`tests/calibration.rs`) ran to the coefficient's bound. Measured (realism bank, issue 16):
-/// 13.61 → 13.16 steps per pair, every condition's success and median as before.
+/// `ψ'(e)` ([`curvature`](crate::refine::curvature)) instead of the weight `ψ(e)/e` of
+/// iteratively reweighted least squares. Both converge to the same solution (where
+/// `Σ ψ(e)·J = 0`); IRLS's steps towards it shrink only linearly, by about `1 − E[ψ']/E[ψ/e]`
+/// each (Tukey's: 0.35 per step on the bench pair, 4 steps to the tolerance; Newton's: 3). Not
+/// from the start: far from the solution the curvature of Tukey's loss is negative over much of
+/// the residuals, and a lens 0.06 off (`tests/calibration.rs`) ran to the coefficient's bound.
+/// Measured (realism bank, issue 16): 13.61 → 13.16 steps per pair, every condition's success
+/// and median as before.
 const NEWTON_NEAR_PX: f64 = 0.5;
 
 /// The radial lens term of [`refine_homography`]: none, one coefficient k estimated with the
@@ -362,10 +363,10 @@ pub(crate) enum LensTerm {
 /// the photometric moments; `None` for the step when the normal equations are singular. `N`
 /// is 8 (the homography `ΔH = [[1+d0, d1, d2], [d3, 1+d4, d5], [d6/L, d7/L, 1]]`, its
 /// Jacobian at identity at the ideal key point `(u, v)`, `∇f` the key's gradient) or 9 (and
-/// the radial coefficient, whose key displacement is `gm.dqx, gm.dqy`). `step` holds the gain
-/// and offset, the weighting and its σ, whether the step is Newton's, and `1/L`. With Newton's
-/// the Hessian weighs each sample by the robust loss's curvature ([`curvature`]) instead of its
-/// weight ([`NEWTON_NEAR_PX`]); the gradient `JᵀWe` is the same either way.
+/// the radial coefficient, whose key displacement is `gm.dqx, gm.dqy`); `inv_l` is `1/L`. With
+/// Newton's steps ([`Weighting::newton`]) the Hessian weighs each sample by the robust loss's
+/// curvature ([`crate::refine::curvature`]) instead of its weight ([`NEWTON_NEAR_PX`]); the
+/// gradient `JᵀWe` is the same either way.
 ///
 /// In blocks of [`BLOCK`] samples ([`block_weights`], [`add_block`]): first what each sample
 /// needs gathered into columns (its values, key gradient and geometry), then, in loops over

@@ -702,7 +702,7 @@ pub(crate) fn refine(
             gain: gf,
             offset: of,
         };
-        let (hess, rhs, moments) = similarity_sums(level, &scratch.samples, &weighting);
+        let (hess, rhs, moments) = similarity_sums(level, &scratch.samples, weighting);
         let d = solve::<4, 4>(&hess, &rhs);
         let Some(d) = d else { break };
         iterations += 1;
@@ -801,7 +801,7 @@ pub(crate) fn clamp_gain(g: f64) -> f64 {
 fn similarity_sums(
     level: &KeyLevel,
     samples: &[Sample],
-    weighting: &Weighting,
+    weighting: Weighting,
 ) -> ([[f64; 4]; 4], [f64; 4], Moments) {
     let mut hess = [[0.0f64; 4]; 4];
     let mut rhs = [0.0f64; 4];
@@ -818,7 +818,7 @@ fn similarity_sums(
             [cols[0][j], cols[1][j], cols[2][j], cols[3][j]] = level.sd[i];
         }
         let (res, sw) = (&mut res[..m], &mut sw[..m]);
-        block_weights(weighting, &cur[..m], &key[..m], res, sw, &mut moments);
+        block_weights(&weighting, &cur[..m], &key[..m], res, sw, &mut moments);
         for c in &mut cols {
             for (v, &s) in c.iter_mut().zip(sw.iter()) {
                 *v *= s;
@@ -1098,7 +1098,7 @@ mod tests {
                 v: 100.0 * r(t, 6.7),
             })
             .collect();
-        let (hess, rhs, moments) = similarity_sums(&level, &samples, &weighting);
+        let (hess, rhs, moments) = similarity_sums(&level, &samples, weighting);
         // Each sum and the sum of its terms' magnitudes (the scale of f32's rounding).
         let (mut want_h, mut want_b) = ([[(0.0f64, 0.0f64); 4]; 4], [(0.0f64, 0.0f64); 4]);
         let mut want_m = [(0.0f64, 0.0f64); 5];
