@@ -85,6 +85,42 @@ fn the_bench_pair_converges_in_five_fine_steps_from_step_4() {
     );
 }
 
+/// The coarse level's own tolerance (`Config::refine_coarse_tolerance_px`, issue 16): on
+/// `vservo bench`'s pair the coarse level's steps are 0.52, 0.046, 0.010 and 0.003 px of the
+/// half level, so the default (0.02 of them) saves its fourth step, and the result is the one
+/// the fine level's tolerance on both levels gives, within a thousandth of a pixel.
+#[test]
+fn the_coarse_level_stops_at_its_own_tolerance_with_the_same_result() {
+    let n = 256;
+    let shift = (0.047 * n as f64, -0.03 * n as f64);
+    let key = sinusoid_view(n, (0.0, 0.0), 1.0, 0.0);
+    let cur = sinusoid_view(n, shift, 1.12, 2.4);
+    let run = |coarse_tolerance: f64| {
+        let mut cfg = Config::new(n, n);
+        cfg.refine_coarse_tolerance_px = coarse_tolerance;
+        let mut reg = Registrar::new(cfg).expect("plan");
+        reg.set_key(&ImageView::new(n, n, &key).expect("view"))
+            .expect("key");
+        reg.register(&ImageView::new(n, n, &cur).expect("view"))
+            .expect("register")
+    };
+    let (own, fine) = (run(Config::new(n, n).refine_coarse_tolerance_px), run(0.0));
+    assert!(
+        own.refine_iterations < fine.refine_iterations,
+        "{} steps with the coarse level's tolerance, {} with the fine level's",
+        own.refine_iterations,
+        fine.refine_iterations
+    );
+    let (a, b) = (own.feature, fine.feature);
+    assert!(
+        (a.xi_x() - b.xi_x()).hypot(a.xi_y() - b.xi_y()) < 1e-3
+            && (a.inv_kappa() / b.inv_kappa() - 1.0).abs() < 1e-5
+            && angle_diff(a.theta(), b.theta()).abs() < 1e-5,
+        "{a:?} against {b:?}"
+    );
+    assert!((a.xi_x() - shift.0).hypot(a.xi_y() - shift.1) < 0.01, "{a:?}");
+}
+
 #[test]
 fn translation_only_poc_recovers_shift() {
     let tex = Texture::new(12);
@@ -280,6 +316,17 @@ fn bad_inputs_give_typed_errors() {
         Registrar::new(cfg),
         Err(VisionError::BadConfig { .. })
     ));
+    for bad in [f64::NAN, -0.01] {
+        let mut cfg = Config::new(64, 64);
+        cfg.refine_coarse_tolerance_px = bad;
+        assert!(matches!(
+            Registrar::new(cfg),
+            Err(VisionError::BadConfig {
+                what: "refine_coarse_tolerance_px",
+                ..
+            })
+        ));
+    }
     // The band-pass's low-pass: NaN, negative, or wider than a tenth of the view.
     for bad in [f64::NAN, -1.0, 7.0] {
         let mut cfg = Config::new(64, 64);

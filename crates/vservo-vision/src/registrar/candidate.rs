@@ -96,11 +96,19 @@ impl Registrar {
                 coarse.scaled(2.0),
                 1.0,
                 0.0,
-                params(
-                    self.cfg.refine_coarse_iterations,
-                    self.cfg.refine_stride,
-                    (0, 0),
-                ),
+                Params {
+                    // In the half level's pixels.
+                    tol_px: 0.5
+                        * self
+                            .cfg
+                            .refine_coarse_tolerance_px
+                            .max(self.cfg.refine_tolerance_px),
+                    ..params(
+                        self.cfg.refine_coarse_iterations,
+                        self.cfg.refine_stride,
+                        (0, 0),
+                    )
+                },
                 &mut self.scratch,
             );
             start = r.warp.scaled(0.5);

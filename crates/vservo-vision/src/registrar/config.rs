@@ -74,8 +74,20 @@ pub struct Config {
     /// skips the coarse level; steps stop early like the full level's). The coarse level widens
     /// the basin of the refinement: blurred pairs and POC starts a pixel or two off. Measured on
     /// the realism bank: 3 steps leave two blurred and occluded pairs short of convergence
-    /// (128 of 132 succeed), 10 register 130; a coarse step costs a sixteenth of a full one.
+    /// (128 of 132 succeed), 10 register 130.
     pub refine_coarse_iterations: usize,
+    /// The coarse level stops when a step moves no pixel by more than this (px of the full
+    /// view, default 0.04: 0.02 px of the half level), or by [`Config::refine_tolerance_px`]
+    /// if that is larger. The coarse level only hands the fine level its start, and the fine
+    /// level's first step moves the estimate by the two levels' difference anyway (the bench
+    /// pair's: 0.24 px), so a start closer than that to the coarse level's own fixed point is
+    /// time spent for nothing. Measured (issue 16, realism bank): the fine level's tolerance
+    /// for both levels took 13.16 steps per pair, 0.04 takes 12.04, every condition at 100 %
+    /// and its median as before (`mixed` 0.0587 px either way). A looser 0.1 took 10.61, but
+    /// stopped the coarse level after its Huber step on pairs whose steps then shrink slowly:
+    /// on a defocused pair the fine level, started 0.5 px from the coarse fixed point, drifted
+    /// along the lens and tilt and read a mount tilt of 4.9° where there is none.
+    pub refine_coarse_tolerance_px: f64,
     /// Weighting of the refinement's residuals (default [`Robustness::Tukey`]): an occluder or a
     /// gripper in view stops pulling the estimate.
     pub robustness: Robustness,
@@ -224,6 +236,7 @@ impl Config {
             refine_stride: 3,
             refine_gradient_fraction: 0.5,
             refine_coarse_iterations: 10,
+            refine_coarse_tolerance_px: 0.04,
             robustness: Robustness::Tukey,
             photometric: true,
             projective: true,

@@ -403,6 +403,10 @@ impl Registrar {
         if cfg.refine_tolerance_px.is_nan() || cfg.refine_tolerance_px < 0.0 {
             return bad("refine_tolerance_px", cfg.refine_tolerance_px);
         }
+        let ct = cfg.refine_coarse_tolerance_px;
+        if ct.is_nan() || ct < 0.0 {
+            return bad("refine_coarse_tolerance_px", ct);
+        }
         // 0 (off), or a blur between half a pixel and a quarter of the view: a smaller one
         // leaves (nearly) nothing of the images, a larger one is wider than the view.
         let hp = cfg.refine_highpass_sigma_px;
