@@ -116,6 +116,62 @@ fn normalised_products<const ROTATED: bool>(
     }
 }
 
+/// [`cross_power`] with [`Second::Conj`] into `out` and with [`Second::Rotated180`]`(phase)`
+/// into `out_rotated`, in one pass: both products have the magnitude `|a|·|b|` (`|phase|` is
+/// 1), so one square root and division per bin serve both, and `a` and `b` are read once
+/// (Algorithm 1 Step 4's θ and θ + π; issue 16).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+pub(crate) fn cross_power_both(
+    a: &[Complex32],
+    b: &[Complex32],
+    phase: &[Complex32],
+    weight: &[f32],
+    (out, out_rotated): (&mut [Complex32], &mut [Complex32]),
+) {
+    let n = out.len();
+    assert!(
+        a.len() == n
+            && b.len() == n
+            && phase.len() == n
+            && weight.len() == n
+            && out_rotated.len() == n,
+        "cross_power_both: spectra of different lengths"
+    );
+    let (mut re, mut im, mut s) = ([0.0f32; LANES], [0.0f32; LANES], [0.0f32; LANES]);
+    let blocks = n / LANES * LANES;
+    for k in (0..blocks).step_by(LANES) {
+        let (a, b, ph, wt) = (
+            &a[k..k + LANES],
+            &b[k..k + LANES],
+            &phase[k..k + LANES],
+            &weight[k..k + LANES],
+        );
+        for l in 0..LANES {
+            let z = a[l] * b[l].conj();
+            (re[l], im[l]) = (z.re, z.im);
+        }
+        for l in 0..LANES {
+            s[l] = scale(re[l] * re[l] + im[l] * im[l], wt[l]);
+        }
+        let o = &mut out[k..k + LANES];
+        for l in 0..LANES {
+            o[l] = scaled(re[l], im[l], s[l]);
+        }
+        let o = &mut out_rotated[k..k + LANES];
+        for l in 0..LANES {
+            let z = a[l] * b[l] * ph[l];
+            o[l] = scaled(z.re, z.im, s[l]);
+        }
+    }
+    for k in blocks..n {
+        let z = a[k] * b[k].conj();
+        let sk = scale(z.norm_sqr(), weight[k]);
+        out[k] = scaled(z.re, z.im, sk);
+        let zr = a[k] * b[k] * phase[k];
+        out_rotated[k] = scaled(zr.re, zr.im, sk);
+    }
+}
+
 /// `s·(re + i·im)`, exactly 0 where `s` is (so a non-finite product gives 0, not NaN).
 #[inline]
 fn scaled(re: f32, im: f32, s: f32) -> Complex32 {
@@ -443,6 +499,43 @@ mod tests {
             }
             assert!((s - 1.0).abs() < 1e-5, "{s}");
         }
+    }
+
+    /// Against the two passes of [`cross_power`], up to f32's rounding (the rotated product's
+    /// magnitude is the plain one's there), on a length with a tail shorter than a block, with
+    /// vanishing and non-finite bins.
+    #[test]
+    fn both_cross_powers_in_one_pass_are_the_two_passes() {
+        let n = 8 * 5 + 3;
+        let c = |i: usize, k: f32| {
+            let t = i as f32 * k;
+            Complex32::new(t.sin() * 3.0, (1.3 * t).cos() * 2.0)
+        };
+        let mut a: Vec<Complex32> = (0..n).map(|i| c(i, 0.7)).collect();
+        let mut b: Vec<Complex32> = (0..n).map(|i| c(i, 1.9)).collect();
+        let phase: Vec<Complex32> = (0..n)
+            .map(|i| Complex32::from_polar(1.0, -0.37 * i as f32))
+            .collect();
+        let weight: Vec<f32> = (0..n).map(|i| 1.0 / (1.0 + i as f32)).collect();
+        a[3] = Complex32::new(0.0, 0.0);
+        b[11] = Complex32::new(f32::NAN, 1.0);
+        a[n - 1] = Complex32::new(f32::INFINITY, 0.0);
+        let zero = Complex32::new(0.0, 0.0);
+        let (mut plain, mut rotated) = (vec![zero; n], vec![zero; n]);
+        cross_power(&a, &b, Second::Conj, &weight, &mut plain);
+        cross_power(&a, &b, Second::Rotated180(&phase), &weight, &mut rotated);
+        let (mut both, mut both_rotated) = (vec![zero; n], vec![zero; n]);
+        cross_power_both(&a, &b, &phase, &weight, (&mut both, &mut both_rotated));
+        for k in 0..n {
+            for (x, y) in [(both[k], plain[k]), (both_rotated[k], rotated[k])] {
+                assert!(x.re.is_finite() && x.im.is_finite(), "bin {k}: {x}");
+                let tol = 1e-6 * weight[k];
+                assert!((x - y).norm() <= tol, "bin {k}: {x} against {y}");
+            }
+        }
+        assert_eq!(both[3], zero);
+        assert_eq!(both_rotated[11], zero);
+        assert_eq!(both[n - 1], zero);
     }
 
     #[test]

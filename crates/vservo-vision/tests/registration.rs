@@ -118,7 +118,10 @@ fn the_coarse_level_stops_at_its_own_tolerance_with_the_same_result() {
             && angle_diff(a.theta(), b.theta()).abs() < 1e-5,
         "{a:?} against {b:?}"
     );
-    assert!((a.xi_x() - shift.0).hypot(a.xi_y() - shift.1) < 0.01, "{a:?}");
+    assert!(
+        (a.xi_x() - shift.0).hypot(a.xi_y() - shift.1) < 0.01,
+        "{a:?}"
+    );
 }
 
 #[test]

@@ -244,8 +244,7 @@ impl Registrar {
         let inv_kappa0 = (-lp_peak.dy * self.lp_map.dlog).exp();
         let b = Complex64::from_polar(1.0 / inv_kappa0, theta0);
         let level = self.step4_spectrum(b);
-        let p0 = self.step4_peak(level, false);
-        let p1 = self.step4_peak(level, true);
+        let (p0, p1) = self.step4_peaks(level);
         let (a, b) = ((p0, theta0, inv_kappa0), (p1, theta0 + PI, inv_kappa0));
         if p1.height > p0.height {
             (b, a)

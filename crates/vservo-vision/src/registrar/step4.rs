@@ -29,7 +29,7 @@ use rustfft::num_complex::{Complex32, Complex64};
 
 use super::window::{separable, tukey, window_into};
 use super::{Registrar, WarpedWindow};
-use crate::poc::{Peak, Second, cross_power, find_peak, gaussian_weights};
+use crate::poc::{Peak, Second, cross_power, cross_power_both, find_peak, gaussian_weights};
 use crate::refine::Warp;
 use crate::warp::warp_bilinear;
 
@@ -69,6 +69,8 @@ pub(super) struct Step4 {
     phase_rot180: Vec<Complex32>,
     /// The key's half level under `masked_taper`, transformed.
     key_spec: Vec<Complex32>,
+    /// The cross-power spectrum of the θ + π candidate ([`Registrar::step4_peaks`]).
+    rotated_spec: Vec<Complex32>,
     /// The warped current half level, where its source lies in the image, the mask's taper
     /// carried by the same warp and where that lies, and the window of this frame.
     warped: Vec<f32>,
@@ -104,6 +106,7 @@ impl Step4 {
             weight: gaussian_weights(w2, h2, sigma_px / 2.0),
             phase_rot180: phase,
             key_spec: vec![Complex32::new(0.0, 0.0); spec_len],
+            rotated_spec: vec![Complex32::new(0.0, 0.0); spec_len],
             warped: vec![0.0; w2 * h2],
             inside: vec![false; w2 * h2],
             warped_keep: vec![0.0; w2 * h2],
@@ -202,7 +205,6 @@ impl Registrar {
         if level == Level::Full {
             return self.translation_peak(rotated);
         }
-        let (w2, h2) = (self.w / 2, self.h / 2);
         let s = &self.step4;
         let second = if rotated {
             Second::Rotated180(&s.phase_rot180)
@@ -216,8 +218,39 @@ impl Registrar {
             &s.weight,
             &mut self.half_spec2,
         );
-        self.half_fft
-            .inverse(&mut self.half_spec2, &mut self.half_real);
+        self.half_peak(Spectrum::Plain)
+    }
+
+    /// [`Registrar::step4_peak`] for both θ candidates, the plain one first: at half
+    /// resolution their cross-power spectra in one pass ([`cross_power_both`]; issue 16: the
+    /// θ + π candidate's spectrum −40 % of the second pass).
+    pub(super) fn step4_peaks(&mut self, level: Level) -> (Peak, Peak) {
+        if level == Level::Full {
+            return (self.translation_peak(false), self.translation_peak(true));
+        }
+        let s = &mut self.step4;
+        cross_power_both(
+            &s.key_spec,
+            &self.half_spec,
+            &s.phase_rot180,
+            &s.weight,
+            (&mut self.half_spec2, &mut s.rotated_spec),
+        );
+        (
+            self.half_peak(Spectrum::Plain),
+            self.half_peak(Spectrum::Rotated),
+        )
+    }
+
+    /// The peak of the half-resolution cross-power spectrum `which` (consumed by the inverse
+    /// transform), its shift in full-resolution pixels.
+    fn half_peak(&mut self, which: Spectrum) -> Peak {
+        let (w2, h2) = (self.w / 2, self.h / 2);
+        let spec = match which {
+            Spectrum::Plain => &mut self.half_spec2,
+            Spectrum::Rotated => &mut self.step4.rotated_spec,
+        };
+        self.half_fft.inverse(spec, &mut self.half_real);
         let p = find_peak(&self.half_real, w2, h2);
         // Half pixel X averages pixels 2X and 2X + 1: a shift of d px is d/2 half pixels.
         Peak {
@@ -226,6 +259,13 @@ impl Registrar {
             ..p
         }
     }
+}
+
+/// Which of Step 4's half-resolution cross-power spectra [`Registrar::half_peak`] reads.
+#[derive(Clone, Copy)]
+enum Spectrum {
+    Plain,
+    Rotated,
 }
 
 #[cfg(test)]
@@ -274,6 +314,20 @@ mod tests {
                 assert_eq!(reg.step4_spectrum(b), level);
                 let p = reg.step4_peak(level, half_turn);
                 let other = reg.step4_peak(level, !half_turn);
+                // Both candidates in one pass are the two passes, up to f32's rounding.
+                let (plain, rotated) = reg.step4_peaks(level);
+                let (q, q_other) = if half_turn {
+                    (rotated, plain)
+                } else {
+                    (plain, rotated)
+                };
+                for (x, y) in [(q, p), (q_other, other)] {
+                    assert!(
+                        (x.dx - y.dx).hypot(x.dy - y.dy) < 1e-3
+                            && (x.height - y.height).abs() < 1e-5,
+                        "step4_peaks {x:?} against step4_peak {y:?}"
+                    );
+                }
                 let e = (p.dx - xi.0).hypot(p.dy - xi.1);
                 assert!(
                     e < 0.5 && p.height > 2.0 * other.height,
