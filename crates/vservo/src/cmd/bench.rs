@@ -20,20 +20,53 @@ pub struct Args {
     /// each run after a camera period (125 ms) asleep, as the daemon's vision thread runs it;
     /// `register_track_us` a tracking loop's pair (0.1° and 0.1 % of rotation and scale, the
     /// prior 1 % of N off), whose Step 4 needs no warp (`vservo_vision::NEAR_IDENTITY_PX`).
+    /// Every stage but the idle one is timed in interleaved rounds, so that the ratios of
+    /// their medians compare them over the same seconds.
     #[arg(long)]
     pub json: bool,
 }
 
-/// Median wall time of `f` in microseconds over about half a second of runs (at least 15).
-fn median_us(mut f: impl FnMut()) -> f64 {
-    for _ in 0..3 {
-        f();
+/// Rounds of [`interleaved_medians_us`]: each stage runs in every round.
+const ROUNDS: usize = 16;
+
+/// About how long one stage runs per round of [`interleaved_medians_us`] (half a second
+/// over all rounds).
+const BLOCK_S: f64 = 0.5 / ROUNDS as f64;
+
+/// Median wall time in microseconds of each of the `stages` stages that `run(i)` runs, in
+/// [`ROUNDS`] rounds: each round runs every stage in turn for a block of about [`BLOCK_S`]
+/// (at least one run), so every stage's runs spread over the same seconds and a ratio of two
+/// medians compares them on the machine as it was. Measured (issue 16, a 2-core VM whose
+/// speed drifts over seconds): with each stage's half second in one piece, four runs of
+/// `vservo bench` read the yardstick at 102-178 µs and the full registration at 3.8-7.6
+/// FFT-times.
+fn interleaved_medians_us<const N: usize>(mut run: impl FnMut(usize)) -> [f64; N] {
+    let per_block: [usize; N] = std::array::from_fn(|i| {
+        for _ in 0..3 {
+            run(i);
+        }
+        let t0 = Instant::now();
+        run(i);
+        let once = t0.elapsed().max(Duration::from_nanos(100));
+        ((BLOCK_S / once.as_secs_f64()) as usize).clamp(1, 5000)
+    });
+    let mut times: [Vec<f64>; N] = per_block.map(|k| Vec::with_capacity(k * ROUNDS));
+    for _ in 0..ROUNDS {
+        for (i, (t, &k)) in times.iter_mut().zip(&per_block).enumerate() {
+            for _ in 0..k {
+                let t0 = Instant::now();
+                run(i);
+                t.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+        }
     }
-    let t0 = Instant::now();
-    f();
-    let once = t0.elapsed().max(Duration::from_nanos(100));
-    let runs = ((0.5 / once.as_secs_f64()) as usize).clamp(15, 5000);
-    timed_median_us(runs, || {}, f)
+    times.map(median)
+}
+
+/// The median of `times` (the upper one of an even count), sorted in place.
+fn median(mut times: Vec<f64>) -> f64 {
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
 }
 
 /// The gap before each run of [`median_after_idle_us`]: the daemon's default camera period
@@ -57,16 +90,16 @@ fn median_after_idle_us(mut f: impl FnMut()) -> f64 {
 
 /// Median wall time of `runs` runs of `f` in microseconds, `before` untimed ahead of each.
 fn timed_median_us(runs: usize, mut before: impl FnMut(), mut f: impl FnMut()) -> f64 {
-    let mut times: Vec<f64> = (0..runs)
-        .map(|_| {
-            before();
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e6
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+    median(
+        (0..runs)
+            .map(|_| {
+                before();
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64() * 1e6
+            })
+            .collect(),
+    )
 }
 
 /// A prior for `register_near` of `img`: its registration moved by 1 % of N in ξx, −0.5 % in
@@ -102,36 +135,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let similar = ImageView::new(n, n, &similar)?;
 
     let mut fft = ComplexFft2::new(n, n);
-    let fft_us = median_us(|| {
-        std::hint::black_box(fft.process());
-    });
     let mut real_fft = RealInputFft2::new(n, n);
-    let real_fft_us = median_us(|| {
-        std::hint::black_box(real_fft.process());
-    });
-    let mut failed = None;
-    let poc_us = median_us(|| {
-        if let Err(e) = reg.translate(std::hint::black_box(&shifted)) {
-            failed = Some(e);
-        }
-    });
-    let register_us = median_us(|| {
-        if let Err(e) = reg.register(std::hint::black_box(&similar)) {
-            failed = Some(e);
-        }
-    });
     // The previous frame's result a frame away: 1 % of N, 0.5 % in 1/κ, 0.5° in θ.
     let prior = prior_off(&mut reg, &similar, 1.005, 0.5f64.to_radians())?;
-    let register_near_us = median_us(|| {
-        if let Err(e) = reg.register_near(std::hint::black_box(&similar), &prior) {
-            failed = Some(e);
-        }
-    });
-    let register_near_idle_us = median_after_idle_us(|| {
-        if let Err(e) = reg.register_near(std::hint::black_box(&similar), &prior) {
-            failed = Some(e);
-        }
-    });
     // A tracking loop's pair: the daemon's prior is its last tracking error.
     let tracked = sinusoid_view(
         n,
@@ -141,10 +147,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let tracked = ImageView::new(n, n, &tracked)?;
     let track_prior = prior_off(&mut reg, &tracked, 1.0, 0.0)?;
-    let register_track_us = median_us(|| {
-        if let Err(e) = reg.register_near(std::hint::black_box(&tracked), &track_prior) {
+    let mut failed = None;
+    let mut keep = |r: Result<(), vservo_vision::VisionError>| {
+        if let Err(e) = r {
             failed = Some(e);
         }
+    };
+    // fft, real_fft, poc, register, register_near, register_track: interleaved.
+    let [
+        fft_us,
+        real_fft_us,
+        poc_us,
+        register_us,
+        register_near_us,
+        register_track_us,
+    ] = interleaved_medians_us(|stage| match stage {
+        0 => {
+            std::hint::black_box(fft.process());
+        }
+        1 => {
+            std::hint::black_box(real_fft.process());
+        }
+        2 => keep(reg.translate(std::hint::black_box(&shifted)).map(drop)),
+        3 => keep(reg.register(std::hint::black_box(&similar)).map(drop)),
+        4 => keep(
+            reg.register_near(std::hint::black_box(&similar), &prior)
+                .map(drop),
+        ),
+        _ => keep(
+            reg.register_near(std::hint::black_box(&tracked), &track_prior)
+                .map(drop),
+        ),
+    });
+    let register_near_idle_us = median_after_idle_us(|| {
+        keep(
+            reg.register_near(std::hint::black_box(&similar), &prior)
+                .map(drop),
+        );
     });
     if let Some(e) = failed {
         return Err(e).context("registration failed on the benchmark images");
@@ -191,4 +230,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// After each stage's calibration runs, every round runs every stage in turn: the stages
+    /// alternate in blocks, [`ROUNDS`] times, and each stage has runs in every round.
+    #[test]
+    fn the_stages_are_timed_in_interleaved_rounds() {
+        let mut log = Vec::new();
+        let medians = interleaved_medians_us::<3>(|i| log.push(i));
+        let mut blocks = log.clone();
+        blocks.dedup();
+        let expected: Vec<usize> = (0..=ROUNDS).flat_map(|_| 0..3).collect();
+        assert_eq!(blocks, expected, "the order of the stages' blocks");
+        for (i, m) in medians.iter().enumerate() {
+            assert!(m.is_finite() && *m >= 0.0, "stage {i}: median {m}");
+            assert!(
+                log.iter().filter(|&&s| s == i).count() >= 4 + ROUNDS,
+                "stage {i} ran fewer than its calibration and a run a round"
+            );
+        }
+    }
 }
