@@ -6,7 +6,7 @@ mod util;
 use proptest::prelude::*;
 use util::{Texture, angle_diff, render};
 use vservo_vision::yardstick::sinusoid_view;
-use vservo_vision::{Config, ImageView, Registrar, VisionError};
+use vservo_vision::{Config, ImageView, Registrar, Registration, VisionError};
 
 const N: usize = 128;
 
@@ -48,24 +48,34 @@ fn known_translation_is_recovered_to_hundredths_of_a_pixel() {
     }
 }
 
-/// `vservo bench`'s pair (issue 16), the fine level started from Algorithm 1's estimate (no
-/// coarse level): 5 steps to the tolerance. Iteratively reweighted least squares all the way
-/// took 6: its steps shrink only linearly near the solution, the fine level's Newton steps
-/// (`NEWTON_NEAR_PX`) faster.
-#[test]
-fn the_bench_pair_converges_in_five_fine_steps_from_step_4() {
-    let n = 256;
+/// The side of `vservo bench`'s pair.
+const BENCH_N: usize = 256;
+
+/// `vservo bench`'s pair (the key, and the view shifted by (4.7 %, −3 %) of N, zoomed by 1.12
+/// and turned by 2.4 rad) registered under `cfg`, and its shift.
+fn register_bench_pair(cfg: Config) -> (Registration, (f64, f64)) {
+    let n = BENCH_N;
     let shift = (0.047 * n as f64, -0.03 * n as f64);
     let key = sinusoid_view(n, (0.0, 0.0), 1.0, 0.0);
     let cur = sinusoid_view(n, shift, 1.12, 2.4);
-    let mut cfg = Config::new(n, n);
-    cfg.refine_coarse_iterations = 0;
     let mut reg = Registrar::new(cfg).expect("plan");
     reg.set_key(&ImageView::new(n, n, &key).expect("view"))
         .expect("key");
     let r = reg
         .register(&ImageView::new(n, n, &cur).expect("view"))
         .expect("register");
+    (r, shift)
+}
+
+/// `vservo bench`'s pair (issue 16), the fine level started from Algorithm 1's estimate (no
+/// coarse level): 5 steps to the tolerance. Iteratively reweighted least squares all the way
+/// took 6: its steps shrink only linearly near the solution, the fine level's Newton steps
+/// (`NEWTON_NEAR_PX`) faster.
+#[test]
+fn the_bench_pair_converges_in_five_fine_steps_from_step_4() {
+    let mut cfg = Config::new(BENCH_N, BENCH_N);
+    cfg.refine_coarse_iterations = 0;
+    let (r, shift) = register_bench_pair(cfg);
     let e = (r.feature.xi_x() - shift.0).hypot(r.feature.xi_y() - shift.1);
     assert!(e < 0.01, "|e_xy| {e} px: {:?}", r.feature);
     assert!(
@@ -91,20 +101,13 @@ fn the_bench_pair_converges_in_five_fine_steps_from_step_4() {
 /// the fine level's tolerance on both levels gives, within a thousandth of a pixel.
 #[test]
 fn the_coarse_level_stops_at_its_own_tolerance_with_the_same_result() {
-    let n = 256;
-    let shift = (0.047 * n as f64, -0.03 * n as f64);
-    let key = sinusoid_view(n, (0.0, 0.0), 1.0, 0.0);
-    let cur = sinusoid_view(n, shift, 1.12, 2.4);
     let run = |coarse_tolerance: f64| {
-        let mut cfg = Config::new(n, n);
+        let mut cfg = Config::new(BENCH_N, BENCH_N);
         cfg.refine_coarse_tolerance_px = coarse_tolerance;
-        let mut reg = Registrar::new(cfg).expect("plan");
-        reg.set_key(&ImageView::new(n, n, &key).expect("view"))
-            .expect("key");
-        reg.register(&ImageView::new(n, n, &cur).expect("view"))
-            .expect("register")
+        register_bench_pair(cfg)
     };
-    let (own, fine) = (run(Config::new(n, n).refine_coarse_tolerance_px), run(0.0));
+    let default = Config::new(BENCH_N, BENCH_N).refine_coarse_tolerance_px;
+    let ((own, shift), (fine, _)) = (run(default), run(0.0));
     assert!(
         own.refine_iterations < fine.refine_iterations,
         "{} steps with the coarse level's tolerance, {} with the fine level's",
