@@ -38,7 +38,10 @@
 //! equations run in blocks of columns (`refine::block_weights`, `refine::add_block`: weights,
 //! rows and moments in vector loops), and Steps 1-3 transform only the spectrum's columns the
 //! log-polar band reads (`fft2::RealFft2::forward_columns`), their log magnitudes without a libm
-//! call per bin (issue 16: −14 % per registration together).
+//! call per bin (issue 16: −14 % per registration together). The coarse level stops at a
+//! tolerance of its own ([`Config::refine_coarse_tolerance_px`]: the fine level's first step
+//! moves the start by more anyway), and Step 4's two θ candidates share one pass for their
+//! cross-power spectra (`poc::cross_power_both`; issue 16: −3 % per registration together).
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or
