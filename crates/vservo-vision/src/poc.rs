@@ -129,7 +129,7 @@ pub(crate) fn cross_power_both(
     (out, out_rotated): (&mut [Complex32], &mut [Complex32]),
 ) {
     let n = out.len();
-    assert!(
+    debug_assert!(
         a.len() == n
             && b.len() == n
             && phase.len() == n

@@ -33,13 +33,13 @@ const ROUNDS: usize = 16;
 /// over all rounds).
 const BLOCK_S: f64 = 0.5 / ROUNDS as f64;
 
-/// Median wall time in microseconds of each of the `stages` stages that `run(i)` runs, in
-/// [`ROUNDS`] rounds: each round runs every stage in turn for a block of about [`BLOCK_S`]
+/// Median wall time in microseconds of each of the `N` stages that `run(i)` runs (`i < N`),
+/// in [`ROUNDS`] rounds: each round runs every stage in turn for a block of about [`BLOCK_S`]
 /// (at least one run), so every stage's runs spread over the same seconds and a ratio of two
 /// medians compares them on the machine as it was. Measured (issue 16, a 2-core VM whose
-/// speed drifts over seconds): with each stage's half second in one piece, four runs of
-/// `vservo bench` read the yardstick at 102-178 µs and the full registration at 3.8-7.6
-/// FFT-times.
+/// speed drifts over seconds): with each stage's half second in one piece, eight runs of
+/// `vservo bench` (two builds) read the yardstick at 102-178 µs and the full registration at
+/// 3.8-7.6 FFT-times.
 fn interleaved_medians_us<const N: usize>(mut run: impl FnMut(usize)) -> [f64; N] {
     let per_block: [usize; N] = std::array::from_fn(|i| {
         for _ in 0..3 {
