@@ -10,7 +10,6 @@
 
 use std::sync::LazyLock;
 
-use multiversion::target::target_cfg_f;
 use rustfft::num_complex::Complex64;
 
 use crate::refine::{
@@ -533,7 +532,7 @@ fn sample_grid(
                 i: g.i,
                 x: g.x,
                 y: g.y,
-                v: bicubic_inside::<{ target_cfg_f!(target_feature = "fma") }>(cur, w, qx, qy),
+                v: bicubic_inside(cur, w, qx, qy),
             },
         );
     }

@@ -20,11 +20,10 @@
 //! twice, for the baseline x86-64 and for AVX2 with FMA, and the build the CPU supports is
 //! picked at run time (`multiversion`, one atomic load per call). The source is one, and Rust
 //! never fuses a multiply and an add on its own; the AVX2 build runs the vector loops twice as
-//! wide (issue 16: a tracking registration −8 to −10 %). One place fuses them on purpose, in
-//! the FMA build only: the bicubic's weights and sums (`warp::madd`, −8 % per registration),
-//! so the two builds' samples differ there by the rounding (~1e-6 of the intensities), and
-//! results by far less than the estimates' own scatter. The gathers (the bilinear warp, the
-//! bicubic samples) stay scalar: LLVM emits vector gathers
+//! wide (issue 16: a tracking registration −8 to −10 %). The bicubic's 4x4 sums are written
+//! in 4-lane vectors (`wide`'s `f32x4`, SSE or NEON; `warp::bicubic_taps`): one load per row
+//! of its support, where LLVM left the same sums on arrays as scalar chains. The gathers (the
+//! bilinear warp's taps, one bicubic support after another) stay scalar: LLVM emits vector gathers
 //! only for CPUs it tunes as having fast ones, and a warp with its positions vectorised and its
 //! gather scalar measured slower than the fixed-point loop (380 against 264 µs at 256²). The
 //! samples' vector is reserved for every pixel and pushed to without a growth path

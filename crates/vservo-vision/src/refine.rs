@@ -14,7 +14,6 @@
 //! pixel `p = b·q + c`. With DESIGN §1, `g(p) = f(ξ + (1/κ)R(−θ)p)`, so `b = κ·e^{iθ}` and
 //! `c = −b·ξ`.
 
-use multiversion::target::target_cfg_f;
 use rustfft::num_complex::Complex64;
 
 use crate::occlusion::Occlusion;
@@ -557,7 +556,7 @@ fn sample(
                     i: i as u32,
                     x: x as u16,
                     y: y as u16,
-                    v: bicubic_inside::<{ target_cfg_f!(target_feature = "fma") }>(cur, w, qx, qy),
+                    v: bicubic_inside(cur, w, qx, qy),
                 },
             );
         }

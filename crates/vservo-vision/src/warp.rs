@@ -1,6 +1,7 @@
 //! Image sampling at sub-pixel positions (pixel-index coordinates: pixel (c, r) sits at (c, r)).
 
 use rustfft::num_complex::Complex64;
+use wide::f32x4;
 
 /// Bilinear sample of the `w x h` row-major image at `(x, y)`, or `None` outside the image: the
 /// oracle of [`warp_bilinear`]'s test.
@@ -116,20 +117,17 @@ fn span(c0: f64, d: f64, max: f64, n: usize) -> (usize, usize) {
     (x0, x1.max(x0))
 }
 
-/// Keys cubic convolution weights (a = -1/2) for the taps at -1, 0, 1, 2 around `t` in `[0, 1)`,
-/// in Horner's form, fused when `FUSED` ([`madd`]; issue 16: with the bicubic's sums fused, a
-/// registration −20 µs, min of 300 calls 596 → 576 µs).
+/// Keys cubic convolution weights (a = −1/2) for the taps at −1, 0, 1, 2 around `t` in
+/// `[0, 1)`, as one vector: `((a·t + b)·t + c)·t + d` lane by lane, i.e. −0.5t³ + t² − 0.5t,
+/// 1.5t³ − 2.5t² + 1, −1.5t³ + 2t² + 0.5t and 0.5t³ − 0.5t².
 #[inline(always)]
-pub(crate) fn cubic_weights<const FUSED: bool>(t: f32) -> [f32; 4] {
-    let m = madd::<FUSED>;
-    let t2 = t * t;
-    // Horner's form: −0.5t³ + t² − 0.5t, 1.5t³ − 2.5t² + 1, −1.5t³ + 2t² + 0.5t, 0.5t³ − 0.5t².
-    [
-        m(m(-0.5, t, 1.0), t, -0.5) * t,
-        m(m(1.5, t, -2.5), t2, 1.0),
-        m(m(-1.5, t, 2.0), t, 0.5) * t,
-        m(0.5, t, -0.5) * t2,
-    ]
+fn cubic_weights(t: f32) -> f32x4 {
+    const A: f32x4 = f32x4::new([-0.5, 1.5, -1.5, 0.5]);
+    const B: f32x4 = f32x4::new([1.0, -2.5, 2.0, -0.5]);
+    const C: f32x4 = f32x4::new([-0.5, 0.0, 0.5, 0.0]);
+    const D: f32x4 = f32x4::new([0.0, 1.0, 0.0, 0.0]);
+    let t = f32x4::splat(t);
+    ((A * t + B) * t + C) * t + D
 }
 
 /// Bicubic (Keys) sample at `(x, y)`, or `None` where the 4x4 support leaves the image.
@@ -141,7 +139,7 @@ pub(crate) fn bicubic(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option
     // Through i32: x86-64 converts between f64 and i32 in one instruction, and between f64
     // and usize in several (they were ~14 % of the projective refinement; issue 16).
     let (ix, iy) = (x as i32, y as i32);
-    Some(bicubic_taps::<false>(
+    Some(bicubic_taps(
         img,
         w,
         (ix, iy),
@@ -157,80 +155,87 @@ pub(crate) fn bicubic_inside_max(w: usize, h: usize) -> (f64, f64) {
 }
 
 /// [`bicubic`] in f32 for a point the caller has checked to lie in `[1, w − 2) x [1, h − 2)`
-/// (the 4x4 support inside the image; [`bicubic_inside_max`]), its sums fused multiply-adds
-/// when `FUSED` ([`madd`]).
+/// (the 4x4 support inside the image; [`bicubic_inside_max`]).
 #[inline(always)]
-pub(crate) fn bicubic_inside<const FUSED: bool>(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
+pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
     let (ix, iy) = (x as i32, y as i32);
-    bicubic_taps::<FUSED>(img, w, (ix, iy), (x - ix as f32, y - iy as f32))
+    bicubic_taps(img, w, (ix, iy), (x - ix as f32, y - iy as f32))
 }
 
-/// `a·b + c`, in one fused multiply-add when `FUSED`. A caller compiled for FMA passes
-/// `multiversion::target::target_cfg_f!(target_feature = "fma")` (true in its FMA build): there
-/// `mul_add` is one instruction, where the compiler does not fuse `a·b + c` on its own (Rust
-/// keeps each rounding); in a build without FMA it would be a call into libm, many times
-/// slower than the two operations. Measured (issue 16): the bicubic's sums fused, a
-/// registration −30 µs (min of 300 calls, 625-631 → 595-601 µs).
+/// The 4x4 Keys convolution around pixel `(ix, iy)` at fractions `(tx, ty)`, in 4-lane
+/// vectors (`wide`: SSE on x86-64, NEON on AArch64): the four rows of the support, each one
+/// load, combined with the vertical weights, then with the horizontal ones in one product and
+/// a horizontal sum. LLVM does not vectorise the same sums written on `[f32; 4]` (they have no
+/// store to start from), and the scalar chains took 16 fused multiply-adds and the weights 8
+/// more. Measured (issue 16, `perf` of the bench pair's registration loop): the fine level's
+/// and the coarse level's sampling 28.5 → 25.5 % of the loop.
 #[inline(always)]
-pub(crate) fn madd<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
-    if FUSED { a.mul_add(b, c) } else { a * b + c }
-}
-
-/// The 4x4 Keys convolution around pixel `(ix, iy)` at fractions `(tx, ty)`. The four rows
-/// are first combined with the vertical weights, column by column (four independent sums),
-/// then with the horizontal ones. Each row is read as one `[f32; 4]` (issue 16: against the
-/// rows read tap by tap in a loop, −2 % per registration at the minimum of 300 calls).
-#[inline(always)]
-fn bicubic_taps<const FUSED: bool>(
-    img: &[f32],
-    w: usize,
-    (ix, iy): (i32, i32),
-    (tx, ty): (f32, f32),
-) -> f32 {
-    let wx = cubic_weights::<FUSED>(tx);
-    let wy = cubic_weights::<FUSED>(ty);
+fn bicubic_taps(img: &[f32], w: usize, (ix, iy): (i32, i32), (tx, ty): (f32, f32)) -> f32 {
+    let wx = cubic_weights(tx);
+    let wy = cubic_weights(ty).to_array();
     let base = (iy as usize - 1) * w + ix as usize - 1;
     let support = &img[base..base + 3 * w + 4];
-    let row = |j: usize| -> [f32; 4] {
+    let row = |j: usize| {
         let r = &support[j * w..j * w + 4];
-        [r[0], r[1], r[2], r[3]]
+        f32x4::new([r[0], r[1], r[2], r[3]])
     };
-    let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
-    let m = madd::<FUSED>;
-    let col: [f32; 4] = std::array::from_fn(|c| {
-        m(
-            wy[3],
-            r3[c],
-            m(wy[2], r2[c], m(wy[1], r1[c], wy[0] * r0[c])),
-        )
-    });
-    m(
-        wx[3],
-        col[3],
-        m(wx[2], col[2], m(wx[1], col[1], wx[0] * col[0])),
-    )
+    let col = row(0) * f32x4::splat(wy[0])
+        + row(1) * f32x4::splat(wy[1])
+        + row(2) * f32x4::splat(wy[2])
+        + row(3) * f32x4::splat(wy[3]);
+    (col * wx).reduce_add()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    /// Keys' kernel (a = −1/2) at distance `d`, from its definition.
+    fn keys(d: f64) -> f64 {
+        let d = d.abs();
+        if d < 1.0 {
+            1.5 * d.powi(3) - 2.5 * d * d + 1.0
+        } else if d < 2.0 {
+            -0.5 * d.powi(3) + 2.5 * d * d - 4.0 * d + 2.0
+        } else {
+            0.0
+        }
+    }
+
+    /// The vector bicubic, in f32 and from f64 positions, against the 4x4 sum of Keys' kernel
+    /// in f64, at points over the whole inside (integer positions and fractions near 1 too).
     #[test]
-    fn the_fused_bicubic_is_the_bicubic_up_to_rounding() {
+    fn the_bicubic_is_keys_convolution() {
         let (w, h) = (16usize, 12usize);
         let img: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 251) as f32).collect();
-        for &(x, y) in &[(1.0f32, 1.0f32), (3.3, 7.9), (12.99, 8.5), (7.5, 2.25)] {
-            let fused = bicubic_inside::<true>(&img, w, x, y);
-            let plain = bicubic_inside::<false>(&img, w, x, y);
-            let oracle = bicubic(&img, w, h, f64::from(x), f64::from(y)).unwrap_or(f32::NAN);
-            assert!(
-                (fused - plain).abs() < 1e-3,
-                "({x}, {y}): {fused} vs {plain}"
-            );
-            assert!(
-                (plain - oracle).abs() < 1e-3,
-                "({x}, {y}): {plain} vs {oracle}"
-            );
+        let oracle = |x: f64, y: f64| -> f64 {
+            let (ix, iy) = (x.floor() as i64, y.floor() as i64);
+            let mut sum = 0.0;
+            for r in iy - 1..=iy + 2 {
+                for c in ix - 1..=ix + 2 {
+                    let v = f64::from(img[r as usize * w + c as usize]);
+                    sum += v * keys(x - c as f64) * keys(y - r as f64);
+                }
+            }
+            sum
+        };
+        let points = [
+            (1.0f32, 1.0f32),
+            (3.3, 7.9),
+            (12.99, 8.5),
+            (7.5, 2.25),
+            (5.0, 9.75),
+        ];
+        for &(x, y) in &points {
+            let exact = oracle(f64::from(x), f64::from(y));
+            let inside = bicubic_inside(&img, w, x, y);
+            let checked = bicubic(&img, w, h, f64::from(x), f64::from(y)).unwrap_or(f32::NAN);
+            for v in [inside, checked] {
+                assert!(
+                    (f64::from(v) - exact).abs() < 1e-3,
+                    "({x}, {y}): {v} against {exact}"
+                );
+            }
         }
     }
 

@@ -4,7 +4,9 @@ use std::f64::consts::PI;
 
 use rustfft::num_complex::Complex32;
 
-use super::window::hann;
+use wide::f32x4;
+
+use super::window::{hann, total};
 
 /// One bilinear tap of the log-polar map into the transposed half spectrum.
 #[derive(Debug, Clone, Copy)]
@@ -105,15 +107,7 @@ impl LogPolarMap {
     /// length) is scratch.
     pub(super) fn resample(&self, spec: &[Complex32], logmag: &mut [f32], out: &mut [f32]) {
         log_magnitudes(spec, &self.runs, logmag);
-        let mut sum = 0.0f64;
-        for (o, t) in out.iter_mut().zip(&self.taps) {
-            let mut v = 0.0f32;
-            for (&i, &wt) in t.idx.iter().zip(&t.wt) {
-                v += wt * logmag[i as usize];
-            }
-            *o = v;
-            sum += f64::from(v);
-        }
+        let sum = resample_taps(&self.taps, self.cols, logmag, out);
         let mean = (sum / out.len() as f64) as f32;
         for (row, &wr) in out.chunks_exact_mut(self.cols).zip(&self.rad_window) {
             for v in row {
@@ -121,6 +115,22 @@ impl LogPolarMap {
             }
         }
     }
+}
+
+/// `out[t] = Σ wt·logmag[idx]` over each tap's four bins, row by row of `cols` taps; returns
+/// `Σ out`. Each row is summed in f32 lanes ([`total`]) and the rows in f64: one f64 running
+/// sum over the taps made every tap wait for the addition before it.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn resample_taps(taps: &[Tap], cols: usize, logmag: &[f32], out: &mut [f32]) -> f64 {
+    let mut sum = 0.0f64;
+    for (row, taps) in out.chunks_exact_mut(cols).zip(taps.chunks_exact(cols)) {
+        for (o, t) in row.iter_mut().zip(taps) {
+            let [a, b, c, d] = t.idx.map(|i| logmag[i as usize]);
+            *o = (f32x4::new([a, b, c, d]) * f32x4::new(t.wt)).reduce_add();
+        }
+        sum += total(row);
+    }
+    sum
 }
 
 /// `logmag[k] = ln(|spec[k]| + 1)` over the bins of `runs`, in loops over whole runs (they

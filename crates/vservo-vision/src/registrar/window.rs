@@ -62,7 +62,7 @@ fn dot(a: &[f32], b: &[f32]) -> f64 {
 
 /// `Σ a` over a block, as [`dot`] (and inlined always, as it is).
 #[inline(always)]
-fn total(a: &[f32]) -> f64 {
+pub(super) fn total(a: &[f32]) -> f64 {
     const L: usize = 8;
     let mut s = [0.0f32; L];
     let (ca, ta) = a.as_chunks::<L>();
