@@ -399,10 +399,9 @@ fn normal_step<const N: usize>(
     for block in samples.chunks(BLOCK) {
         let m = block.len();
         for (j, s) in block.iter().enumerate() {
-            let (i, t) = (s.i as usize, s.g as usize);
+            let t = s.g as usize;
             cur[j] = s.v;
-            key[j] = level.rkey[i];
-            [_, _, gx[j], gy[j]] = level.sd[i];
+            (key[j], gx[j], gy[j]) = (level.grid_key[t], level.grid_gx[t], level.grid_gy[t]);
             u[j] = gm.uu[t];
             v[j] = gm.vu[t];
             if N == 9 {
@@ -940,6 +939,11 @@ mod tests {
             level.sd[i] = [0.0, 0.0, 10.0 * r(i, 2.1), 10.0 * r(i, 3.7)];
         }
         let n = 700;
+        // Grid pixel t is key pixel (t·5) mod (w·h): its key and gradients are the grid's.
+        for t in 0..n {
+            let i = (t * 5) % (w * h);
+            level.push_grid(i % w, i / w);
+        }
         let col = |k: f32| (0..n).map(|t| 100.0 * r(t, k)).collect::<Vec<f32>>();
         let gm = GridGeometry {
             x: vec![0.0; n],

@@ -77,6 +77,12 @@ pub(crate) struct KeyLevel {
     pub(crate) grid: Vec<GridPixel>,
     pub(crate) grid_u: Vec<f32>,
     pub(crate) grid_v: Vec<f32>,
+    /// The same pixels' `rkey` and gradients `gx`, `gy` (`sd`'s last two), in grid order: the
+    /// fine level's normal equations read them in the order of its samples, where gathering
+    /// them from the whole level's `rkey` and `sd` (1 MiB at 256²) missed the cache.
+    pub(crate) grid_key: Vec<f32>,
+    pub(crate) grid_gx: Vec<f32>,
+    pub(crate) grid_gy: Vec<f32>,
 }
 
 /// The most pixels of a `w x h` level's refinement grid at `stride`: every `stride`-th column and
@@ -110,6 +116,9 @@ impl KeyLevel {
             grid: Vec::with_capacity(grid_capacity),
             grid_u: Vec::with_capacity(grid_capacity),
             grid_v: Vec::with_capacity(grid_capacity),
+            grid_key: Vec::with_capacity(grid_capacity),
+            grid_gx: Vec::with_capacity(grid_capacity),
+            grid_gy: Vec::with_capacity(grid_capacity),
         }
     }
 
@@ -154,24 +163,43 @@ impl KeyLevel {
         let (w, h) = (self.w, self.h);
         let st = stride.max(1);
         let m = margin.clamp(1, w.min(h) / 4);
-        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
-        self.grid.clear();
-        self.grid_u.clear();
-        self.grid_v.clear();
+        self.clear_grid();
         for y in (m..h - m).step_by(st) {
             for x in (m..w - m).step_by(st) {
-                let i = y * w + x;
-                if !self.weak(i, self.selective) {
-                    self.grid.push(GridPixel {
-                        i: i as u32,
-                        x: x as u16,
-                        y: y as u16,
-                    });
-                    self.grid_u.push((x as f64 - cx) as f32);
-                    self.grid_v.push((y as f64 - cy) as f32);
+                if !self.weak(y * w + x, self.selective) {
+                    self.push_grid(x, y);
                 }
             }
         }
+    }
+
+    /// Empties [`KeyLevel::grid`] and its columns.
+    fn clear_grid(&mut self) {
+        self.grid.clear();
+        self.grid_u.clear();
+        self.grid_v.clear();
+        self.grid_key.clear();
+        self.grid_gx.clear();
+        self.grid_gy.clear();
+    }
+
+    /// Appends key pixel `(x, y)` to [`KeyLevel::grid`] and its columns (from `rkey` and `sd`
+    /// as they are now).
+    pub(crate) fn push_grid(&mut self, x: usize, y: usize) {
+        let (w, h) = (self.w, self.h);
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let i = y * w + x;
+        self.grid.push(GridPixel {
+            i: i as u32,
+            x: x as u16,
+            y: y as u16,
+        });
+        self.grid_u.push((x as f64 - cx) as f32);
+        self.grid_v.push((y as f64 - cy) as f32);
+        self.grid_key.push(self.rkey[i]);
+        let [_, _, gx, gy] = self.sd[i];
+        self.grid_gx.push(gx);
+        self.grid_gy.push(gy);
     }
 
     /// [`KeyLevel::keep_strongest`]'s selection into `strong` and `selective`.
