@@ -41,6 +41,8 @@
 //! tolerance of its own ([`Config::refine_coarse_tolerance_px`]: the fine level's first step
 //! moves the start by more anyway), and Step 4's two θ candidates share one pass for their
 //! cross-power spectra (`poc::cross_power_both`; issue 16: −3 % per registration together).
+//! The fine level's normal equations read the key's values and gradients as columns in grid
+//! order (`refine::KeyLevel::push_grid`), not gathered from the level's 1 MiB of gradients.
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or
