@@ -225,10 +225,13 @@ pub(crate) fn refine_homography(
     scratch.occlusion.clear();
     let mut occlusion_looked = !p.occlusion;
     let (mut max_iter, mut it) = (p.max_iter, 0);
-    let mut last_step = f64::INFINITY;
+    let mut last_step = None;
+    // The first step on every other grid pixel ([`THIN_FIRST_STEP_MIN_GRID`]).
+    let thin_first = p.thin_first_step && level.grid.len() >= THIN_FIRST_STEP_MIN_GRID;
     while it < max_iter {
-        let newton = last_step < NEWTON_NEAR_PX;
+        let newton = last_step.is_some_and(|s| s < NEWTON_NEAR_PX);
         it += 1;
+        let every = if it == 1 && thin_first { 2 } else { 1 };
         let total = sample_grid(
             level,
             cur,
@@ -236,6 +239,7 @@ pub(crate) fn refine_homography(
             &hm,
             radial,
             p.margin.1,
+            every,
             &mut scratch.grid,
             &mut scratch.samples,
         );
@@ -308,11 +312,12 @@ pub(crate) fn refine_homography(
             .map(|(u, v)| apply(&dh, u, v).map_or(f64::INFINITY, |(x, y)| (x - u).hypot(y - v)))
             .fold(0.0, f64::max)
             + radial.map_or(0.0, |r| dk.abs() * radius.powi(3) * r.inv_r2);
-        last_step = step;
+        let done = converged(step, last_step, p.tol_px);
+        last_step = Some(step);
         if let Some(rad) = &mut radial {
             *rad = Radial::new(rad.k + dk, w, h);
         }
-        if step < p.tol_px || it == max_iter {
+        if done || it == max_iter {
             // Converged (or out of steps): once, the occluded blocks from this step's
             // residuals, and up to half the steps again without them.
             if !occlusion_looked {
@@ -336,6 +341,29 @@ pub(crate) fn refine_homography(
         iterations,
     }
 }
+
+/// Whether [`refine_homography`] has converged after a step that moved the view's corners by
+/// `step` px (the step before it by `last`): below the tolerance `tol`, or near it (below
+/// `2·tol`) and shrinking so fast that the next step, `step·(step/last)` at the last ratio, is
+/// below it. Newton's steps shrink faster than linearly near the solution (the bench pair's:
+/// 0.08, 0.012, 1e-4 px), and the ratio's prediction holds for any contraction at least as
+/// fast as the last one; a step that settles at a ratio near 1 (a defocused pair's 0.8) still
+/// stops below `tol`, or at most `tol/0.8` for that ratio. Measured (issue 16, with
+/// [`THIN_FIRST_STEP_MIN_GRID`]): the bench pair's fourth step, 0.012 → 1e-4 px, is not taken.
+fn converged(step: f64, last: Option<f64>, tol: f64) -> bool {
+    step < tol || (step < 2.0 * tol && last.is_some_and(|l| step * step < tol * l))
+}
+
+/// From this many grid pixels on ([`KeyLevel::grid`]: 3200 at 256²), the fine level's first
+/// step ([`Params::thin_first_step`]) samples every other one. That step starts where the
+/// coarse level ended, 0.2-3 px from the fine level's solution (its images and model differ),
+/// and only brings the later steps near it: their samples, all of the grid's, fix where the
+/// refinement ends, and the half of at least 1024 is four times the level's floor of 256.
+/// Measured (issue 16): the bench pair's first step 2895 → 1448 samples, its registration −4 %
+/// (scratch loop, medians of 300 calls, eight alternated runs: 636-664 → 611-649 µs); the
+/// realism bank 12.04 → 11.76 steps per pair with every condition's median within ±3 % (with
+/// [`converged`]).
+const THIN_FIRST_STEP_MIN_GRID: usize = 2048;
 
 /// The largest corner displacement (px) of a step after which [`refine_homography`]'s steps
 /// are Newton's for the robust loss: the Hessian weighs each sample by the loss's curvature
@@ -433,8 +461,8 @@ fn normal_step<const N: usize>(
 }
 
 /// Samples the current image at `H·q` for the key pixels `q` of the level's grid
-/// ([`KeyLevel::grid`]), or at `U⁻¹(H·U(q))` with `radial`; returns the number of grid pixels,
-/// sampled or not (outside the overlap).
+/// ([`KeyLevel::grid`]), every `every`-th of them (1: all), or at `U⁻¹(H·U(q))` with
+/// `radial`; returns the number of grid pixels, sampled or not (outside the overlap).
 ///
 /// In two passes: the positions (in f32, within 1e-4 px over a 256² view; branch-free, so the
 /// loop vectorises), then the gather. One loop doing both, in f64 and with the ratio
@@ -451,6 +479,7 @@ fn sample_grid(
     hm: &Homography,
     radial: Option<Radial>,
     margin: usize,
+    every: usize,
     geometry: &mut GridGeometry,
     out: &mut Vec<Sample>,
 ) -> usize {
@@ -505,7 +534,8 @@ fn sample_grid(
     out.clear();
     // The ratio [`distort_ratio`] gave the points it clamped (below the fold's neighbourhood).
     let r_clamped = distort_ratio(RATIO_FOLD_NEAR as f32);
-    for (t, ((g, &px), &py)) in level.grid.iter().zip(&gm.x).zip(&gm.y).enumerate() {
+    let grid = level.grid.iter().zip(&gm.x).zip(&gm.y).enumerate();
+    for (t, ((g, &px), &py)) in grid.step_by(every) {
         let (px, py) = match radial {
             Some(rad) if gm.a[t] < RATIO_FOLD_NEAR as f32 => {
                 let (x, y) = (f64::from(px / r_clamped), f64::from(py / r_clamped));
@@ -906,6 +936,7 @@ mod tests {
                 &hm,
                 Some(rad),
                 1,
+                1,
                 &mut scratch.grid,
                 &mut scratch.samples,
             );
@@ -922,6 +953,154 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(worst < 2e-3, "k {k}: {worst} px");
         }
+    }
+
+    /// [`converged`]: below the tolerance; near it, only when the last ratio predicts the
+    /// next step below it; never from a prediction without a step before, or far from `tol`.
+    #[test]
+    fn convergence_is_the_tolerance_or_a_next_step_predicted_below_it() {
+        let tol = 0.01;
+        assert!(converged(0.009, None, tol));
+        assert!(converged(0.009, Some(0.005), tol));
+        // The bench pair's third step after its second: next ≈ 0.0019 px.
+        assert!(converged(0.0124, Some(0.082), tol));
+        // Settling slowly (ratio 0.95): the next step would be 0.0118 px.
+        assert!(!converged(0.0124, Some(0.013), tol));
+        assert!(!converged(0.015, None, tol));
+        // Beyond twice the tolerance, however fast the steps shrink.
+        assert!(!converged(0.021, Some(100.0), tol));
+    }
+
+    /// A textured 256² key level (grid as the registrar builds it: the strongest half, stride
+    /// 3) and a current image of the same texture under `hm`, both rendered from the formula.
+    fn textured_pair(hm: &Homography) -> (KeyLevel, Vec<f32>) {
+        let (w, h) = (256usize, 256usize);
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let tex = |u: f64, v: f64| {
+            40.0 * (0.31 * u + 0.07 * v).sin()
+                + 30.0 * (0.23 * v - 0.11 * u).cos()
+                + 20.0 * (0.17 * u + 0.29 * v).sin()
+        };
+        let mut level = KeyLevel::new(w, h, crate::refine::grid_pixels(w, h, 3));
+        for (i, v) in level.rkey.iter_mut().enumerate() {
+            *v = tex((i % w) as f64 - cx, (i / w) as f64 - cy) as f32;
+        }
+        level.compute_gradients();
+        level.keep_strongest(0.5, 3, 8);
+        let inv = invert(hm).unwrap_or([0.0; 9]);
+        let cur = (0..w * h)
+            .map(|i| {
+                let (u, v) =
+                    apply(&inv, (i % w) as f64 - cx, (i / w) as f64 - cy).unwrap_or((0.0, 0.0));
+                // A camera's noise, ±2 levels (Tukey's σ then has residuals to measure).
+                let noise = ((i * 7919) % 401) as f64 / 100.0 - 2.0;
+                (tex(u, v) + noise) as f32
+            })
+            .collect();
+        (level, cur)
+    }
+
+    /// [`sample_grid`] with `every` = 2 samples the even grid pixels of `every` = 1, and to
+    /// the same values.
+    #[test]
+    fn every_other_grid_pixel_is_the_even_half_of_the_grid() {
+        let hm: Homography = [1.02, 0.03, 2.5, -0.03, 1.02, -1.5, 1e-5, -2e-5, 1.0];
+        let (level, cur) = textured_pair(&hm);
+        let mut scratch = Scratch::new(256, 256, level.grid.len());
+        let mut run = |every| {
+            sample_grid(
+                &level,
+                &cur,
+                None,
+                &hm,
+                None,
+                8,
+                every,
+                &mut scratch.grid,
+                &mut scratch.samples,
+            );
+            scratch
+                .samples
+                .iter()
+                .map(|s| (s.g, s.v))
+                .collect::<Vec<_>>()
+        };
+        let (all, half) = (run(1), run(2));
+        let even: Vec<_> = all.iter().copied().filter(|&(g, _)| g % 2 == 0).collect();
+        assert!(half.len() > 1000, "{} samples", half.len());
+        assert_eq!(half, even);
+    }
+
+    /// The fine level's first step on every other grid pixel ([`THIN_FIRST_STEP_MIN_GRID`])
+    /// ends where the steps on all of them end: the later steps, on the whole grid, fix the
+    /// end point.
+    #[test]
+    fn a_thinned_first_step_ends_where_the_whole_grid_does() {
+        let truth: Homography = [1.02, 0.03, 2.5, -0.03, 1.02, -1.5, 1e-5, -2e-5, 1.0];
+        let (level, cur) = textured_pair(&truth);
+        assert!(
+            level.grid.len() >= THIN_FIRST_STEP_MIN_GRID,
+            "{}",
+            level.grid.len()
+        );
+        let mut scratch = Scratch::new(256, 256, level.grid.len());
+        // 1.5 px and 0.3 % of scale away, as the coarse level may leave it.
+        let start: Homography = [1.023, 0.03, 4.0, -0.03, 1.023, -1.0, 0.0, 0.0, 1.0];
+        let mut run = |thin_first_step| {
+            let p = Params {
+                max_iter: 8,
+                tol_px: 0.01,
+                stride: 3,
+                robust: Robust::Tukey,
+                photometric: true,
+                margin: (8, 8),
+                occlusion: false,
+                thin_first_step,
+            };
+            refine_homography(
+                &level,
+                &cur,
+                None,
+                start,
+                LensTerm::None,
+                1.0,
+                0.0,
+                p,
+                &mut scratch,
+            )
+        };
+        let (thin, whole) = (run(true), run(false));
+        let corners = |a: &Homography, b: &Homography| {
+            [
+                (-127.5, -127.5),
+                (127.5, -127.5),
+                (-127.5, 127.5),
+                (127.5, 127.5),
+            ]
+            .into_iter()
+            .map(|(u, v)| {
+                let (p, q) = (
+                    apply(a, u, v).unwrap_or((f64::NAN, 0.0)),
+                    apply(b, u, v).unwrap_or((0.0, 0.0)),
+                );
+                (p.0 - q.0).hypot(p.1 - q.1)
+            })
+            .fold(0.0, f64::max)
+        };
+        assert!(
+            corners(&whole.h, &truth) < 0.02,
+            "whole grid: {:?}",
+            whole.h
+        );
+        let apart = corners(&thin.h, &whole.h);
+        // Bit for bit the same end point would mean the first step was not thinned.
+        assert!(apart > 0.0, "the same path: the first step was not thinned");
+        assert!(
+            apart < 2e-3,
+            "{apart} px apart: {:?} against {:?}",
+            thin.h,
+            whole.h
+        );
     }
 
     /// [`normal_step`]'s blocks against the weighted normal equations summed plainly in f64,

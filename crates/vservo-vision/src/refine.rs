@@ -309,6 +309,9 @@ pub(crate) struct Params {
     /// Find the occluded blocks once converged and leave them out of further steps
     /// ([`crate::occlusion`]; the projective fine level only).
     pub(crate) occlusion: bool,
+    /// The first step on every other pixel of a large grid (the projective fine level only:
+    /// `crate::homography`'s `THIN_FIRST_STEP_MIN_GRID`).
+    pub(crate) thin_first_step: bool,
 }
 
 /// One valid sample: a key pixel and the warped current image's value there.

@@ -84,6 +84,7 @@ impl Registrar {
             photometric: self.cfg.photometric,
             margin,
             occlusion: self.cfg.occlusion_blocks,
+            thin_first_step: false,
         };
         let (mut start, mut gain, mut offset, mut iterations) = (coarse, 1.0, 0.0, 0);
         if coarse_level {
@@ -130,11 +131,14 @@ impl Registrar {
             sigma.ceil() as usize,
             (sigma * start.b.norm()).ceil() as usize,
         );
-        let fine_params = params(
-            self.cfg.refine_iterations,
-            self.cfg.refine_stride,
-            fine_margin,
-        );
+        let fine_params = Params {
+            thin_first_step: true,
+            ..params(
+                self.cfg.refine_iterations,
+                self.cfg.refine_stride,
+                fine_margin,
+            )
+        };
         if self.cfg.refine_iterations > 0 {
             self.prepare_cur_r(start.b.norm());
         }
