@@ -46,7 +46,9 @@ pub struct LinkStatus {
 
 /// The run's latency figures so far, as of one tick (the exit summary's, live). Each is
 /// recorded when the first command computed from a frame is handed to the link, in 1 µs bins
-/// up to 0.5 s (capture) and 50 ms (arrival); a percentile beyond reads as the maximum.
+/// up to 0.5 s (capture) and 50 ms (arrival); a percentile beyond reads as the maximum. Only
+/// frames taken while running count: a frame taken before a start (or while stopped, lost or
+/// down) waits for the operator, not for the daemon.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Latency {
     /// The frame's capture (the camera's timestamp, on the daemon's clock) to that command.

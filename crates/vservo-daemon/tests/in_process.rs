@@ -99,3 +99,49 @@ fn a_measurement_gets_its_control_tick_at_once_not_at_the_next_slot() {
         handoff.p50_us
     );
 }
+
+#[test]
+fn the_latency_figures_count_frames_taken_while_running_not_the_wait_for_a_start() {
+    // start = "command": the frames before the start are registered and held, and the start
+    // comes 110 ms after one of them (the camera's period is 125 ms). The first command is
+    // computed from that frame; its 110 ms are the operator's wait, not the daemon's latency,
+    // and every frame taken while running is well within it (a debug build's registration at
+    // 128 px included).
+    let (key_file, key) = link_key_file("in-process-start-wait");
+    let robot = Loopback::start(small_sim(key)).unwrap();
+    let cfg = in_process_config(
+        128,
+        &robot.addr().to_string(),
+        &key_file,
+        "start = \"command\"",
+        "",
+        "",
+    );
+    let handle = start_still(cfg);
+    let ctl = handle.controller().clone();
+    let processed = || ctl.snapshot().frames.processed;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline && !(processed() >= 3 && ctl.snapshot().can_start) {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let before = processed();
+    while Instant::now() < deadline && processed() == before {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    std::thread::sleep(Duration::from_millis(110));
+    ctl.start();
+    let started = processed();
+    while Instant::now() < deadline && processed() < started + 5 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let summary = handle.shutdown().unwrap();
+    robot.stop().unwrap();
+    println!("{summary:?}");
+    let a = summary.arrival_to_command;
+    assert!(a.count >= 4, "{} frames commanded", a.count);
+    assert!(
+        a.max_us < 100_000,
+        "arrival to command max {} us: the wait for the start counted as latency",
+        a.max_us
+    );
+}

@@ -166,6 +166,12 @@ fn run(core: &mut ControlCore, w: &mut Wiring, period: Duration, ttl_ms: u32) ->
         };
         core.set_controller_cycle_us(w.link.controller_cycle_us.load(Ordering::Relaxed));
         let out = core.tick(&input);
+        if out.state != State::Running {
+            // No command follows a frame taken while the robot may not move: the first one
+            // of a start is computed from it after the operator's wait, which is not the
+            // daemon's latency (it read as one frame of ~100 ms in every run's maximum).
+            pending = None;
+        }
         let seq = out.seq;
         match out.command {
             Command::Velocity(v) => {
