@@ -43,6 +43,14 @@
 //! cross-power spectra (`poc::cross_power_both`; issue 16: −3 % per registration together).
 //! The fine level's normal equations read the key's values and gradients as columns in grid
 //! order (`refine::KeyLevel::push_grid`), not gathered from the level's 1 MiB of gradients.
+//! The rows of an even-width transform are complex transforms of half their length, packed
+//! two pixels a value, every row in one rustfft call, and split into their half spectra in a
+//! vectorised loop (`fft2::split_row`, `fft2::join_row` for the inverse); realfft, row by row,
+//! did the same split in scalar code (issue 16: the transforms 22 → 16 % of a registration).
+//! The fine level's first step, which only brings the later ones near the solution, samples
+//! every other grid pixel, and the steps stop once the last ratio predicts the next below the
+//! tolerance (`homography::THIN_FIRST_STEP_MIN_GRID`, `homography::converged`; issue 16: −4 %
+//! a registration, the same end points).
 //!
 //! What it does not do: general affine or projective registration (4 DOF only, as the paper's
 //! camera), colour (callers convert to luma), image decoding (see the `vservo` binary), or

@@ -3,8 +3,9 @@
 //! use of rustfft, so that the ratios mean something).
 //!
 //! - [`ComplexFft2`]: a complex f32 2-D FFT with natural-order output, the yardstick.
-//! - [`RealInputFft2`]: the real-input 2-D transform registration itself runs (realfft along
-//!   rows, rustfft along columns, spectrum left transposed), as a second line.
+//! - [`RealInputFft2`]: the real-input 2-D transform registration itself runs (each row as a
+//!   packed complex row of half its length in one rustfft batch and split into its half
+//!   spectrum, rustfft along columns, spectrum left transposed), as a second line.
 
 use std::sync::Arc;
 
@@ -100,8 +101,9 @@ impl ComplexFft2 {
     }
 }
 
-/// The real-input `width x height` 2-D FFT that registration runs: realfft along rows, a
-/// cache-blocked transpose, rustfft along columns; the half spectrum stays transposed
+/// The real-input `width x height` 2-D FFT that registration runs: the rows as packed complex
+/// transforms (realfft for an odd width), a cache-blocked transpose, rustfft along columns;
+/// the half spectrum stays transposed
 /// (`(width/2 + 1) * height` bins). Planned once; [`RealInputFft2::process`] allocates nothing.
 pub struct RealInputFft2 {
     fft: RealFft2,

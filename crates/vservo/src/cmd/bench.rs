@@ -204,7 +204,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("size {n}x{n}, medians:");
         println!("  complex f32 2-D FFT (rustfft)   {fft_us:>9.1} us  (the yardstick)");
         println!(
-            "  real-input 2-D FFT (realfft)    {real_fft_us:>9.1} us  ({:.2} FFT-times)",
+            "  real-input 2-D FFT (rows packed) {real_fft_us:>9.1} us  ({:.2} FFT-times)",
             real_fft_us / fft_us
         );
         println!(
