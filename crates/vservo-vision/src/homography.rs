@@ -972,7 +972,8 @@ mod tests {
     }
 
     /// A textured 256² key level (grid as the registrar builds it: the strongest half, stride
-    /// 3) and a current image of the same texture under `hm`, both rendered from the formula.
+    /// 3) and a current image of the same texture under `hm`, both rendered from the formula,
+    /// the current one with a camera's noise.
     fn textured_pair(hm: &Homography) -> (KeyLevel, Vec<f32>) {
         let (w, h) = (256usize, 256usize);
         let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
