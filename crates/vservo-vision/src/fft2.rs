@@ -33,6 +33,8 @@ enum Rows {
     Real {
         r2c: Arc<dyn RealToComplex<f32>>,
         c2r: Arc<dyn ComplexToReal<f32>>,
+        /// One row's half spectrum ([`RealFft2::forward_columns`]).
+        row: Vec<Complex32>,
     },
 }
 
@@ -45,8 +47,6 @@ pub(crate) struct RealFft2 {
     col_fwd: Arc<dyn Fft<f32>>,
     col_inv: Arc<dyn Fft<f32>>,
     rows: Vec<Complex32>,
-    /// One row's half spectrum ([`RealFft2::forward_columns`] on an odd width).
-    row: Vec<Complex32>,
     scratch: Vec<Complex32>,
 }
 
@@ -94,7 +94,11 @@ impl RealFft2 {
             scratch_len = scratch_len
                 .max(r2c.get_scratch_len())
                 .max(c2r.get_scratch_len());
-            Rows::Real { r2c, c2r }
+            Rows::Real {
+                r2c,
+                c2r,
+                row: vec![Complex32::new(0.0, 0.0); wc],
+            }
         };
         Self {
             w,
@@ -104,7 +108,6 @@ impl RealFft2 {
             col_fwd,
             col_inv,
             rows: vec![Complex32::new(0.0, 0.0); wc * h],
-            row: vec![Complex32::new(0.0, 0.0); wc],
             scratch: vec![Complex32::new(0.0, 0.0); scratch_len],
         }
     }
@@ -133,7 +136,7 @@ impl RealFft2 {
         let n = columns.min(wc);
         debug_assert_eq!(input.len(), w * h);
         debug_assert_eq!(spec.len(), wc * h);
-        match &self.rows_fft {
+        match &mut self.rows_fft {
             Rows::Packed { fwd, half_w, .. } => {
                 let packed: &mut [Complex32] = bytemuck::cast_slice_mut(input);
                 fwd.process_with_scratch(packed, &mut self.scratch);
@@ -144,12 +147,12 @@ impl RealFft2 {
                     split_row(z, half_w, kept);
                 }
             }
-            Rows::Real { r2c, .. } => {
+            Rows::Real { r2c, row, .. } => {
                 for (row_in, kept) in input.chunks_exact_mut(w).zip(self.rows.chunks_exact_mut(n)) {
                     // Lengths are fixed at construction, so the only error (wrong length)
                     // cannot occur.
-                    let _ = r2c.process_with_scratch(row_in, &mut self.row, &mut self.scratch);
-                    kept.copy_from_slice(&self.row[..n]);
+                    let _ = r2c.process_with_scratch(row_in, row, &mut self.scratch);
+                    kept.copy_from_slice(&row[..n]);
                 }
             }
         }
