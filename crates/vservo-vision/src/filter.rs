@@ -55,8 +55,9 @@ pub(crate) struct HighPass {
     tmp: Vec<f32>,
     den: Vec<f32>,
     acc: Vec<f32>,
-    prof_x: Vec<f32>,
-    prof_y: Vec<f32>,
+    /// The reciprocals of a blur's weight profiles ([`HighPass::profiles`]).
+    inv_prof_x: Vec<f32>,
+    inv_prof_y: Vec<f32>,
     /// The half-resolution filter of a wide high-pass ([`HALF_RES_MIN_SIGMA`]), and the image
     /// averaged over 2x2 pixels for it; `None` for a view too small to halve or with an odd
     /// side.
@@ -99,8 +100,8 @@ impl HighPass {
             tmp: vec![0.0; w * h],
             den: vec![0.0; w * h],
             acc: vec![0.0; w.max(h)],
-            prof_x: vec![0.0; w],
-            prof_y: vec![0.0; h],
+            inv_prof_x: vec![0.0; w],
+            inv_prof_y: vec![0.0; h],
             coarse: None,
             half_img: Vec::new(),
         }
@@ -160,36 +161,40 @@ impl HighPass {
         } else if r == 0 {
             // The division in the blur's own pass.
             self.profiles(r, alpha);
-            let profiles = Some((&self.prof_x[..], &self.prof_y[..]));
+            let profiles = Some((&self.inv_prof_x[..], &self.inv_prof_y[..]));
             let scratch = (&mut self.tmp[..], &mut self.acc[..]);
             seven_tap_passes(img, scratch, (w, h), seven_taps(alpha), profiles);
         } else {
             blur3(img, &mut self.tmp, &mut self.acc, w, h, r, alpha);
             self.profiles(r, alpha);
-            divide_by_profiles(img, &self.prof_x, &self.prof_y);
+            divide_by_profiles(img, &self.inv_prof_x, &self.inv_prof_y);
         }
     }
 
-    /// The weight of the image inside a blur's window, one profile per axis (`prof_x`,
-    /// `prof_y`: the blur is separable and the image a rectangle): [`blur3`]'s passes along
-    /// a line of ones.
+    /// The weight of the image inside a blur's window, one profile per axis (the blur is
+    /// separable and the image a rectangle): [`blur3`]'s passes along a line of ones, stored
+    /// as reciprocals (`inv_prof_x`, `inv_prof_y`) so that the division by them is a product.
     fn profiles(&mut self, r: usize, alpha: f32) {
         let (w, h) = (self.w, self.h);
-        self.prof_x.fill(1.0);
-        self.prof_y.fill(1.0);
+        let (px, py) = (&mut self.inv_prof_x, &mut self.inv_prof_y);
+        px.fill(1.0);
+        py.fill(1.0);
         if r == 0 {
             let k = seven_taps(alpha);
-            self.acc[..w].copy_from_slice(&self.prof_x);
-            seven_tap_line(&self.acc[..w], &mut self.prof_x, k);
-            self.acc[..h].copy_from_slice(&self.prof_y);
-            seven_tap_line(&self.acc[..h], &mut self.prof_y, k);
-            return;
+            self.acc[..w].copy_from_slice(px);
+            seven_tap_line(&self.acc[..w], px, k);
+            self.acc[..h].copy_from_slice(py);
+            seven_tap_line(&self.acc[..h], py, k);
+        } else {
+            for _ in 0..3 {
+                self.acc[..w].copy_from_slice(px);
+                line_zero(&self.acc[..w], px, r, alpha);
+                self.acc[..h].copy_from_slice(py);
+                line_zero(&self.acc[..h], py, r, alpha);
+            }
         }
-        for _ in 0..3 {
-            self.acc[..w].copy_from_slice(&self.prof_x);
-            line_zero(&self.acc[..w], &mut self.prof_x, r, alpha);
-            self.acc[..h].copy_from_slice(&self.prof_y);
-            line_zero(&self.acc[..h], &mut self.prof_y, r, alpha);
+        for p in px.iter_mut().chain(py.iter_mut()) {
+            *p = 1.0 / *p;
         }
     }
 
@@ -355,12 +360,13 @@ fn divide_by_weight(img: &mut [f32], den: &[f32]) {
     }
 }
 
-/// `img(x, y) /= prof_x(x)·prof_y(y)` ([`HighPass::normalised_blur`]).
+/// `img(x, y) /= prof_x(x)·prof_y(y)` ([`HighPass::normalised_blur`]), given the profiles'
+/// reciprocals `inv_x`, `inv_y`.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn divide_by_profiles(img: &mut [f32], prof_x: &[f32], prof_y: &[f32]) {
-    for (row, &py) in img.chunks_exact_mut(prof_x.len()).zip(prof_y) {
-        for (d, &px) in row.iter_mut().zip(prof_x) {
-            *d /= px * py;
+fn divide_by_profiles(img: &mut [f32], inv_x: &[f32], inv_y: &[f32]) {
+    for (row, &iy) in img.chunks_exact_mut(inv_x.len()).zip(inv_y) {
+        for (d, &ix) in row.iter_mut().zip(inv_x) {
+            *d *= ix * iy;
         }
     }
 }
@@ -442,8 +448,9 @@ fn seven_taps(alpha: f32) -> [f32; 4] {
 }
 
 /// [`blur3`] for radius 0: the seven taps `k` ([`seven_taps`]) down the columns, then along
-/// the rows, zeros beyond the border, and with `profiles` ([`HighPass::profiles`]) each output
-/// divided by `prof_x(x)·prof_y(y)` ([`divide_by_profiles`]), in one pass over the image: each
+/// the rows, zeros beyond the border, and with `profiles` ([`HighPass::profiles`]'
+/// reciprocals) each output divided by `prof_x(x)·prof_y(y)` ([`divide_by_profiles`]) as a
+/// product (issue 16: ~3 % off the current frame's band-pass), in one pass over the image: each
 /// row is filtered down its column into `col` (`acc`) and then along itself back into `img`;
 /// the three original rows above it that the next rows still read are kept in `tmp` (a ring of
 /// three rows). Measured at 256² (issue 16, the band-pass of σ = 8 and 1 px): one pass per
@@ -497,10 +504,10 @@ fn seven_tap_passes(
         let out = &mut img[y * w..(y + 1) * w];
         tmp[(y % 3) * w..][..w].copy_from_slice(out);
         seven_tap_line(col, out, k);
-        if let Some((prof_x, prof_y)) = profiles {
-            let py = prof_y[y];
-            for (d, &px) in out.iter_mut().zip(prof_x) {
-                *d /= px * py;
+        if let Some((inv_x, inv_y)) = profiles {
+            let iy = inv_y[y];
+            for (d, &ix) in out.iter_mut().zip(inv_x) {
+                *d *= ix * iy;
             }
         }
     }
@@ -907,7 +914,7 @@ mod tests {
             let mut plain = img.clone();
             let (mut tmp, mut acc) = (vec![0.0; w * h], vec![0.0; w.max(h)]);
             blur3(&mut plain, &mut tmp, &mut acc, w, h, 0, alpha);
-            divide_by_profiles(&mut plain, &filter.prof_x, &filter.prof_y);
+            divide_by_profiles(&mut plain, &filter.inv_prof_x, &filter.inv_prof_y);
             assert_eq!(fused, plain, "{w}x{h}");
         }
     }

@@ -17,7 +17,7 @@
 use rustfft::num_complex::Complex64;
 
 use crate::occlusion::Occlusion;
-use crate::warp::{bicubic_inside, bicubic_inside_max};
+use crate::warp::{bicubic_inside, bicubic_inside_max, bilinear_inside};
 
 /// The similarity warp key → current: `p = b·q + c` in centred complex coordinates.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -410,7 +410,9 @@ pub(crate) struct Quality {
     pub(crate) overlap: f64,
 }
 
-/// [`Quality`] of `warp`, sampled every `stride` pixels.
+/// [`Quality`] of `warp`, sampled every `stride` pixels, bilinearly: against the bicubic's
+/// four times the taps, the banks' lowest success and highest mismatch confidences moved by
+/// less than 0.01 (issue 16: 0.570 → 0.562 and 0.136 → 0.138), for ~20 % of this stage.
 ///
 /// Why blocks: a pattern fixed in the view (a gripper, vignetting) or one bright occluder can
 /// dominate the variance of the whole overlap and correlate at a wrong warp; the median block
@@ -433,6 +435,7 @@ pub(crate) fn quality(
         stride,
         (0, 0),
         false,
+        Interpolation::Bilinear,
         (&mut scratch.row_x, &mut scratch.row_y),
         &mut scratch.samples,
     );
@@ -518,14 +521,25 @@ pub(crate) fn grid_bounds(w: usize, h: usize, margin: (usize, usize)) -> (usize,
     (m, (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64))
 }
 
+/// How [`sample`] interpolates the current image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Interpolation {
+    /// Keys' bicubic, the refinement's: its residuals and their gradients are smooth across
+    /// pixel boundaries.
+    Bicubic,
+    /// Bilinear, [`quality`]'s: a correlation over thousands of samples needs no more, and its
+    /// 2x2 support costs a quarter of the bicubic's taps.
+    Bilinear,
+}
+
 /// Samples the current image at the warped key pixels of the grid (when `selective`, those
-/// that [`KeyLevel::keep_strongest`] kept); returns the number of such key pixels, sampled or
-/// not (outside the overlap).
+/// that [`KeyLevel::keep_strongest`] kept) with `interpolation`; returns the number of such
+/// key pixels, sampled or not (outside the overlap). The overlap is the bicubic support's for
+/// either interpolation.
 #[allow(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn sample(
     level: &KeyLevel,
     cur: &[f32],
@@ -534,6 +548,34 @@ fn sample(
     stride: usize,
     margin: (usize, usize),
     selective: bool,
+    interpolation: Interpolation,
+    rows: (&mut [f32], &mut [f32]),
+    out: &mut Vec<Sample>,
+) -> usize {
+    let args = (level, cur, cur_usable, warp, stride, margin, selective);
+    match interpolation {
+        Interpolation::Bicubic => sample_with::<true>(args, rows, out),
+        Interpolation::Bilinear => sample_with::<false>(args, rows, out),
+    }
+}
+
+/// [`sample`] with the interpolation fixed at compile time (`CUBIC`: Keys' bicubic, else
+/// bilinear), so that its loop has no branch on it.
+#[allow(
+    clippy::type_complexity,
+    reason = "internal; the arguments of `sample`, passed through"
+)]
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn sample_with<const CUBIC: bool>(
+    (level, cur, cur_usable, warp, stride, margin, selective): (
+        &KeyLevel,
+        &[f32],
+        Option<&[bool]>,
+        Warp,
+        usize,
+        (usize, usize),
+        bool,
+    ),
     rows: (&mut [f32], &mut [f32]),
     out: &mut Vec<Sample>,
 ) -> usize {
@@ -587,7 +629,11 @@ fn sample(
                     i: i as u32,
                     x: x as u16,
                     y: y as u16,
-                    v: bicubic_inside(cur, w, qx, qy),
+                    v: if CUBIC {
+                        bicubic_inside(cur, w, qx, qy)
+                    } else {
+                        bilinear_inside(cur, w, qx, qy)
+                    },
                 },
             );
         }
@@ -707,6 +753,7 @@ pub(crate) fn refine(
             stride,
             p.margin,
             level.selective,
+            Interpolation::Bicubic,
             (&mut scratch.row_x, &mut scratch.row_y),
             &mut scratch.samples,
         );

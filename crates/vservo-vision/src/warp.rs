@@ -162,6 +162,19 @@ pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
     bicubic_taps(img, w, (ix, iy), (x - ix as f32, y - iy as f32))
 }
 
+/// Bilinear sample at `(x, y)` for a point the caller has checked to lie in `[0, w − 1) x
+/// [0, h − 1)` (its 2x2 support inside the image; [`bicubic_inside_max`]'s points are).
+#[inline(always)]
+pub(crate) fn bilinear_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
+    let (ix, iy) = (x as i32, y as i32);
+    let (tx, ty) = (x - ix as f32, y - iy as f32);
+    let k = iy as usize * w + ix as usize;
+    let taps = &img[k..k + w + 2];
+    let top = taps[0] + tx * (taps[1] - taps[0]);
+    let bot = taps[w] + tx * (taps[w + 1] - taps[w]);
+    top + ty * (bot - top)
+}
+
 /// The 4x4 Keys convolution around pixel `(ix, iy)` at fractions `(tx, ty)`, in 4-lane
 /// vectors (`wide`: SSE on x86-64, NEON on AArch64): the four rows of the support, each one
 /// load, combined with the vertical weights, then with the horizontal ones in one product and
@@ -236,6 +249,30 @@ mod tests {
                     "({x}, {y}): {v} against {exact}"
                 );
             }
+        }
+    }
+
+    /// The unchecked bilinear is the checked one wherever [`bicubic_inside_max`] lets a caller
+    /// take it: integer positions, fractions near 1 and the last column and row it reaches.
+    #[test]
+    fn the_inside_bilinear_is_the_checked_one() {
+        let (w, h) = (16usize, 12usize);
+        let img: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 251) as f32).collect();
+        let (max_x, max_y) = bicubic_inside_max(w, h);
+        let points = [
+            (1.0f32, 1.0f32),
+            (3.3, 7.9),
+            (12.99, 8.5),
+            (7.5, 2.25),
+            (max_x as f32, max_y as f32),
+        ];
+        for &(x, y) in &points {
+            let want = bilinear(&img, w, h, f64::from(x), f64::from(y)).unwrap_or(f32::NAN);
+            let got = bilinear_inside(&img, w, x, y);
+            assert!(
+                (got - want).abs() < 1e-3,
+                "({x}, {y}): {got} against {want}"
+            );
         }
     }
 
