@@ -412,7 +412,9 @@ pub(crate) struct Quality {
 
 /// [`Quality`] of `warp`, sampled every `stride` pixels, bilinearly: against the bicubic's
 /// four times the taps, the banks' lowest success and highest mismatch confidences moved by
-/// less than 0.01 (issue 16: 0.570 → 0.562 and 0.136 → 0.138), for ~20 % of this stage.
+/// less than 0.01 (issue 16: 0.570 → 0.562 and 0.136 → 0.138), for ~20 % of this stage. The
+/// samples are summed as they come ([`visit`]), none stored: a registration −3 % (bench pair,
+/// medians of 600 calls, twelve alternated runs: 548 → 530 µs).
 ///
 /// Why blocks: a pattern fixed in the view (a gripper, vignetting) or one bright occluder can
 /// dominate the variance of the whole overlap and correlate at a wrong warp; the median block
@@ -427,27 +429,16 @@ pub(crate) fn quality(
     scratch: &mut Scratch,
 ) -> Quality {
     const B: usize = 4;
-    let total = sample(
-        level,
-        cur,
-        cur_usable,
-        warp,
-        stride,
-        (0, 0),
-        false,
-        Interpolation::Bilinear,
-        (&mut scratch.row_x, &mut scratch.row_y),
-        &mut scratch.samples,
-    );
     let (w, h) = (level.w, level.h);
     let mut acc = [[0.0f64; 6]; B * B];
     // The samples come row by row, so runs of them fall in one block: each run is summed in
     // registers and added to its block's sums once (a sum through `acc[blk]` per sample made
     // every addition wait for the store of the one before).
     let (mut run, mut run_blk) = ([0.0f64; 6], usize::MAX);
-    for &Sample { i, x, y, v, .. } in &scratch.samples {
-        let i = i as usize;
-        let blk = quality_block::<B>(usize::from(x), usize::from(y), w, h);
+    let args = (level, cur, cur_usable, warp, stride, (0, 0), false);
+    let rows = (&mut scratch.row_x[..], &mut scratch.row_y[..]);
+    let total = visit::<false, _>(args, rows, |i, x, y, v| {
+        let blk = quality_block::<B>(x, y, w, h);
         if blk != run_blk {
             if let Some(a) = acc.get_mut(run_blk) {
                 for (s, r) in a.iter_mut().zip(&run) {
@@ -464,7 +455,7 @@ pub(crate) fn quality(
         run[3] += f * f;
         run[4] += g * g;
         run[5] += f * g;
-    }
+    });
     if let Some(a) = acc.get_mut(run_blk) {
         for (s, r) in a.iter_mut().zip(&run) {
             *s += r;
@@ -497,7 +488,7 @@ pub(crate) fn quality(
     Quality {
         zncc: corr(&all, 64.0),
         block_zncc: 0.5 * (blocks[B * B / 2 - 1] + blocks[B * B / 2]),
-        overlap: scratch.samples.len() as f64 / total.max(1) as f64,
+        overlap: all[0] / total.max(1) as f64,
     }
 }
 
@@ -521,21 +512,9 @@ pub(crate) fn grid_bounds(w: usize, h: usize, margin: (usize, usize)) -> (usize,
     (m, (mc as f64, (w - 1 - mc) as f64, (h - 1 - mc) as f64))
 }
 
-/// How [`sample`] interpolates the current image.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Interpolation {
-    /// Keys' bicubic, the refinement's: its residuals and their gradients are smooth across
-    /// pixel boundaries.
-    Bicubic,
-    /// Bilinear, [`quality`]'s: a correlation over thousands of samples needs no more, and its
-    /// 2x2 support costs a quarter of the bicubic's taps.
-    Bilinear,
-}
-
 /// Samples the current image at the warped key pixels of the grid (when `selective`, those
-/// that [`KeyLevel::keep_strongest`] kept) with `interpolation`; returns the number of such
-/// key pixels, sampled or not (outside the overlap). The overlap is the bicubic support's for
-/// either interpolation.
+/// that [`KeyLevel::keep_strongest`] kept) with Keys' bicubic into `out`; returns the number
+/// of such key pixels, sampled or not (outside the overlap).
 #[allow(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
@@ -548,25 +527,35 @@ fn sample(
     stride: usize,
     margin: (usize, usize),
     selective: bool,
-    interpolation: Interpolation,
     rows: (&mut [f32], &mut [f32]),
     out: &mut Vec<Sample>,
 ) -> usize {
+    out.clear();
     let args = (level, cur, cur_usable, warp, stride, margin, selective);
-    match interpolation {
-        Interpolation::Bicubic => sample_with::<true>(args, rows, out),
-        Interpolation::Bilinear => sample_with::<false>(args, rows, out),
-    }
+    visit::<true, _>(args, rows, |i, x, y, v| {
+        push_reserved(
+            out,
+            Sample {
+                g: 0,
+                i: i as u32,
+                x: x as u16,
+                y: y as u16,
+                v,
+            },
+        );
+    })
 }
 
-/// [`sample`] with the interpolation fixed at compile time (`CUBIC`: Keys' bicubic, else
-/// bilinear), so that its loop has no branch on it.
+/// The loop of [`sample`]: `emit(i, x, y, v)` for each key pixel `i = (x, y)` sampled, `v`
+/// the current image's value at its warped position, Keys' bicubic when `CUBIC`, else
+/// bilinear ([`quality`]'s, which sums the samples as they come instead of storing them).
+/// The overlap is the bicubic support's either way.
 #[allow(
     clippy::type_complexity,
     reason = "internal; the arguments of `sample`, passed through"
 )]
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn sample_with<const CUBIC: bool>(
+fn visit<const CUBIC: bool, E: FnMut(usize, usize, usize, f32)>(
     (level, cur, cur_usable, warp, stride, margin, selective): (
         &KeyLevel,
         &[f32],
@@ -577,7 +566,7 @@ fn sample_with<const CUBIC: bool>(
         bool,
     ),
     rows: (&mut [f32], &mut [f32]),
-    out: &mut Vec<Sample>,
+    mut emit: E,
 ) -> usize {
     let (w, h) = (level.w, level.h);
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
@@ -585,7 +574,6 @@ fn sample_with<const CUBIC: bool>(
         (warp.b.re * stride as f64) as f32,
         (warp.b.im * stride as f64) as f32,
     );
-    out.clear();
     let mut total = 0;
     let (m, (lo, hi_x, hi_y)) = grid_bounds(w, h, margin);
     // Within the bicubic support too.
@@ -622,20 +610,12 @@ fn sample_with<const CUBIC: bool>(
                     continue;
                 }
             }
-            push_reserved(
-                out,
-                Sample {
-                    g: 0,
-                    i: i as u32,
-                    x: x as u16,
-                    y: y as u16,
-                    v: if CUBIC {
-                        bicubic_inside(cur, w, qx, qy)
-                    } else {
-                        bilinear_inside(cur, w, qx, qy)
-                    },
-                },
-            );
+            let v = if CUBIC {
+                bicubic_inside(cur, w, qx, qy)
+            } else {
+                bilinear_inside(cur, w, qx, qy)
+            };
+            emit(i, x, y, v);
         }
     }
     total
@@ -753,7 +733,6 @@ pub(crate) fn refine(
             stride,
             p.margin,
             level.selective,
-            Interpolation::Bicubic,
             (&mut scratch.row_x, &mut scratch.row_y),
             &mut scratch.samples,
         );
