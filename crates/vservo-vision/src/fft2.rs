@@ -229,7 +229,10 @@ impl RealFft2 {
 /// The half spectrum's bins `X[k]`, `k < out.len()` (at most `m + 1`), of a real row of `2m`
 /// points from `z`, the `m`-point transform of the row packed as `x[2j] + i·x[2j+1]`;
 /// `half_w[k] = W^k / 2`.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn split_row(z: &[Complex32], half_w: &[Complex32], out: &mut [Complex32]) {
     let m = z.len();
     let z0 = z[0];
@@ -262,7 +265,10 @@ fn split_row(z: &[Complex32], half_w: &[Complex32], out: &mut [Complex32]) {
 /// X[m−k])`, `k < m = z.len()`, from the half spectrum `x` (`m + 1` bins; the imaginary parts
 /// of `X[0]` and `X[m]` are not read); `w_inv[k] = W^−k`. The packed row's `m`-point inverse
 /// transform is then `w` times the real row.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn join_row(x: &[Complex32], w_inv: &[Complex32], z: &mut [Complex32]) {
     let m = z.len();
     let (x0, xm) = (x[0].re, x[m].re);

@@ -307,7 +307,10 @@ fn local_mean_at_half(
 /// the pairs of outputs of each half pixel, the two ends apart, so that the inner loop reads
 /// its neighbours without a clamp (it vectorises). Measured (issue 16, `perf` of the bench
 /// pair): 3.0 % of a registration for the interpolation alone, 1.5 % now with the subtraction.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn upsample_bilinear(
     half: &[f32],
     (w2, h2): (usize, usize),
@@ -353,7 +356,10 @@ fn upsample_bilinear(
 }
 
 /// `img /= den` where `den` is above 1e-3, 0 elsewhere ([`HighPass::normalised_blur`]).
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn divide_by_weight(img: &mut [f32], den: &[f32]) {
     for (d, &c) in img.iter_mut().zip(den) {
         *d = if c > 1e-3 { *d / c } else { 0.0 };
@@ -362,7 +368,10 @@ fn divide_by_weight(img: &mut [f32], den: &[f32]) {
 
 /// `img(x, y) /= prof_x(x)·prof_y(y)` ([`HighPass::normalised_blur`]), given the profiles'
 /// reciprocals `inv_x`, `inv_y`.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn divide_by_profiles(img: &mut [f32], inv_x: &[f32], inv_y: &[f32]) {
     for (row, &iy) in img.chunks_exact_mut(inv_x.len()).zip(inv_y) {
         for (d, &ix) in row.iter_mut().zip(inv_x) {
@@ -372,7 +381,10 @@ fn divide_by_profiles(img: &mut [f32], inv_x: &[f32], inv_y: &[f32]) {
 }
 
 /// One extended-box pass (zeros beyond the border) of a line `src` into `dst`.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
     let n = src.len();
     let norm = 1.0 / ((2 * r + 1) as f32 + 2.0 * alpha);
@@ -412,7 +424,10 @@ fn line_zero(src: &[f32], dst: &mut [f32], r: usize, alpha: f32) {
 /// ([`seven_tap_passes`]), with zeros beyond the border for that kernel: it differs from three
 /// passes that each drop what falls beyond the border on the two pixels next to it, and the
 /// weight the blur is normalised by ([`HighPass::apply`]) goes through the same kernel.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn blur3(
     img: &mut [f32],
     tmp: &mut [f32],
@@ -457,7 +472,10 @@ fn seven_taps(alpha: f32) -> [f32; 4] {
 /// axis where the three passes of three taps took six, a registration −15 µs (min of 300
 /// calls, 641 → 625 µs); in one pass with the division, 5.3 → 4.5 % of a registration (`perf`
 /// of the bench pair).
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn seven_tap_passes(
     img: &mut [f32],
     (tmp, col): (&mut [f32], &mut [f32]),
@@ -575,7 +593,10 @@ fn box3(
 
 /// One extended-box pass (zeros beyond the border) down the columns of the `w x h` image
 /// `src` into `dst`, as running sums of whole rows in `acc`.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn column_pass(
     src: &[f32],
     dst: &mut [f32],

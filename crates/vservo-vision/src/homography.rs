@@ -197,7 +197,10 @@ pub(crate) struct RefinedH {
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(crate) fn refine_homography(
     level: &KeyLevel,
     cur: &[f32],
@@ -471,7 +474,10 @@ fn normal_step<const N: usize>(
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn sample_grid(
     level: &KeyLevel,
     cur: &[f32],
@@ -699,7 +705,10 @@ pub(crate) fn rigid_tilt(hm: &Homography, w: usize, h: usize, f: f64) -> Option<
 ///
 /// With `radial`, the key pixels are `U⁻¹(H⁻¹·U(p))` ([`Radial`]): the similarity of the whole
 /// estimated mapping, as the realism bank's truth is the similarity of the true one.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(crate) fn similarity_of(
     hm: &Homography,
     radial: Option<Radial>,

@@ -17,10 +17,15 @@
 //!
 //! Speed: the per-frame loops (the refinement's sampling and normal equations, the band-pass,
 //! the cross-power spectrum, the windows, the similarity fit of the homography) are compiled
-//! twice, for the baseline x86-64 and for AVX2 with FMA, and the build the CPU supports is
-//! picked at run time (`multiversion`, one atomic load per call). The source is one, and Rust
-//! never fuses a multiply and an add on its own; the AVX2 build runs the vector loops twice as
-//! wide (issue 16: a tracking registration −8 to −10 %). The bicubic's 4x4 sums are written
+//! for the baseline x86-64, for AVX2 with FMA and for AVX-512 (F, BW, CD, DQ, VL), and the
+//! best build the CPU supports is picked at run time (`multiversion`, one atomic load per
+//! call). The source is one, and Rust never fuses a multiply and an add on its own; the AVX2
+//! build runs the vector loops twice as wide (issue 16: a tracking registration −8 to −10 %),
+//! the AVX-512 one −6 % more (`vservo bench`, twelve runs paired with the AVX2 build's: full
+//! registration 0.937 of its FFT-times, translation-only POC 0.968). The cross-power products
+//! (`poc::normalised_products`, `poc::cross_power_both`) stay at AVX2: their blocks are eight
+//! bins, one AVX2 vector, and their AVX-512 build made the translation-only POC 24 % slower.
+//! The bicubic's 4x4 sums are written
 //! in 4-lane vectors (`wide`'s `f32x4`, SSE or NEON; `warp::bicubic_taps`): one load per row
 //! of its support, where LLVM left the same sums on arrays as scalar chains. The gathers (the
 //! bilinear warp's taps, one bicubic support after another) stay scalar: LLVM emits vector gathers

@@ -72,6 +72,7 @@ const LANES: usize = 8;
 /// a·b·phase`, block by block: the products are split into real and imaginary arrays so that
 /// the square roots and divisions run as vector instructions (issue 16: bin by bin they were
 /// ~8 % of a registration, bound by the latency of one scalar square root and division each).
+// AVX2 only: see the crate's notes on speed.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn normalised_products<const ROTATED: bool>(
     a: &[Complex32],
@@ -120,6 +121,7 @@ fn normalised_products<const ROTATED: bool>(
 /// into `out_rotated`, in one pass: both products have the magnitude `|a|·|b|` (`|phase|` is
 /// 1), so one square root and division per bin serve both, and `a` and `b` are read once
 /// (Algorithm 1 Step 4's θ and θ + π; issue 16).
+// AVX2 only: see the crate's notes on speed.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn cross_power_both(
     a: &[Complex32],
@@ -220,7 +222,10 @@ pub(crate) fn find_peak(r: &[f32], w: usize, h: usize) -> Peak {
     clippy::float_cmp,
     reason = "looks for the element that is exactly the maximum found"
 )]
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn argmax(r: &[f32]) -> usize {
     const L: usize = 8;
     let mut lanes = [f32::NEG_INFINITY; L];

@@ -419,7 +419,10 @@ pub(crate) struct Quality {
 /// Why blocks: a pattern fixed in the view (a gripper, vignetting) or one bright occluder can
 /// dominate the variance of the whole overlap and correlate at a wrong warp; the median block
 /// asks that most of the view agrees.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(crate) fn quality(
     level: &KeyLevel,
     cur: &[f32],
@@ -554,7 +557,10 @@ fn sample(
     clippy::type_complexity,
     reason = "internal; the arguments of `sample`, passed through"
 )]
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn visit<const CUBIC: bool, E: FnMut(usize, usize, usize, f32)>(
     (level, cur, cur_usable, warp, stride, margin, selective): (
         &KeyLevel,
@@ -705,7 +711,10 @@ pub(crate) fn weight(robust: Robust, e: f32, sigma: f32) -> f32 {
     clippy::too_many_arguments,
     reason = "internal; all plain numbers of one call"
 )]
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(crate) fn refine(
     level: &KeyLevel,
     cur: &[f32],
@@ -1078,7 +1087,10 @@ pub(crate) fn solve<const N: usize, const M: usize>(
 }
 
 /// 2x2 box average of a `w x h` image into `(w/2) x (h/2)`.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(crate) fn half(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
     let (w2, h2) = (w / 2, h / 2);
     for (y, out) in dst.chunks_exact_mut(w2).take(h2).enumerate() {

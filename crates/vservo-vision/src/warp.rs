@@ -29,7 +29,10 @@ pub(crate) fn bilinear(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Optio
 /// it has no test per pixel and steps through fixed-point positions (issue 16: a bilinear
 /// sample with its own bounds test and float-to-integer conversions per pixel was ~12 % of a
 /// registration).
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(crate) fn warp_bilinear(
     src: &[f32],
     w: usize,

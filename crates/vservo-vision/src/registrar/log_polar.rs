@@ -120,7 +120,10 @@ impl LogPolarMap {
 /// `out[t] = Σ wt·logmag[idx]` over each tap's four bins, row by row of `cols` taps; returns
 /// `Σ out`. Each row is summed in f32 lanes ([`total`]) and the rows in f64: one f64 running
 /// sum over the taps made every tap wait for the addition before it.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn resample_taps(taps: &[Tap], cols: usize, logmag: &[f32], out: &mut [f32]) -> f64 {
     let mut sum = 0.0f64;
     for (row, taps) in out.chunks_exact_mut(cols).zip(taps.chunks_exact(cols)) {
@@ -136,7 +139,10 @@ fn resample_taps(taps: &[Tap], cols: usize, logmag: &[f32], out: &mut [f32]) -> 
 /// `logmag[k] = ln(|spec[k]| + 1)` over the bins of `runs`, in loops over whole runs (they
 /// vectorise: |z| as √(re² + im²) and [`ln_at_least_one`]). Measured (issue 16, `perf` of the
 /// bench pair): libm's `logf` bin by bin was 2.2 % of a registration, these loops are 0.85 %.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn log_magnitudes(spec: &[Complex32], runs: &[(u32, u32)], logmag: &mut [f32]) {
     for &(start, end) in runs {
         let (start, end) = (start as usize, end as usize);

@@ -989,7 +989,10 @@ impl Registrar {
 
 /// `out = row` as f32, and the row's sum and sum of squares, in u32 (the loop vectorises): a
 /// row of [`MAX_SIZE`] pixels sums to at most 255² · 16384 < 2³².
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn load_row(row: &[u8], out: &mut [f32]) -> (u32, u32) {
     let (mut rs, mut rs2) = (0u32, 0u32);
     for (o, &v) in out.iter_mut().zip(row) {

@@ -79,7 +79,10 @@ pub(super) fn total(a: &[f32]) -> f64 {
 /// (a product with 0 or 1; SSE2 has no blend, and a select of bools stays scalar) formed in a
 /// loop of its own, then [`dot`] and [`total`] (issue 16: summed pixel by pixel in f64 behind a
 /// branch, the masked window was ~6 % of a tracking registration).
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 fn masked_dot(a: &[f32], b: &[f32], keep: &[bool]) -> (f64, f64) {
     let mut kept = [0.0f32; BLOCK];
     let kept = &mut kept[..b.len().min(BLOCK)];
@@ -94,7 +97,10 @@ const BLOCK: usize = 1024;
 
 /// `out = (img − m)·window` where `m` is the window-weighted mean over the valid pixels
 /// (`mask`, all when `None`); invalid pixels become 0 (the mean), so they carry no phase.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(super) fn window_into(img: &[f32], mask: Option<&[bool]>, window: &[f32], out: &mut [f32]) {
     let (mut s, mut sw) = (0.0f64, 0.0f64);
     match mask {
@@ -134,7 +140,10 @@ pub(super) fn window_into(img: &[f32], mask: Option<&[bool]>, window: &[f32], ou
 
 /// [`window_into`] without a mask under the separable window `wx[x]·wy[y]` (`img` row-major,
 /// `wx.len()` wide), without forming the 2-D window.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512cd+avx512dq+avx512vl+avx2+fma",
+    "x86_64+avx2+fma"
+))]
 pub(super) fn window_separable_into(img: &[f32], wx: &[f32], wy: &[f32], out: &mut [f32]) {
     let w = wx.len();
     let mut s = 0.0f64;
