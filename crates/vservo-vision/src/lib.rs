@@ -21,21 +21,22 @@
 //! best build the CPU supports is picked at run time (`multiversion`, one atomic load per
 //! call). The source is one, and Rust never fuses a multiply and an add on its own; the AVX2
 //! build runs the vector loops twice as wide (issue 16: a tracking registration −8 to −10 %),
-//! the AVX-512 one −6 % more (`vservo bench`, twelve runs paired with the AVX2 build's: full
-//! registration 0.937 of its FFT-times, translation-only POC 0.968). The cross-power products
+//! the AVX-512 one −6 % more on this project's AMD EPYC machines (`vservo bench`, twelve runs
+//! paired with the AVX2 build's: full registration 0.937 of its FFT-times, translation-only POC
+//! 0.968; a CPU that lowers its clock for 512-bit code may not gain). The cross-power products
 //! (`poc::normalised_products`, `poc::cross_power_both`) stay at AVX2: their blocks are eight
 //! bins, one AVX2 vector, and their AVX-512 build made the translation-only POC 24 % slower.
-//! The bicubic's 4x4 sums are written
-//! in 4-lane vectors (`wide`'s `f32x4`, SSE or NEON; `warp::bicubic_taps`): one load per row
-//! of its support, where LLVM left the same sums on arrays as scalar chains. The gathers (the
-//! bilinear warp's taps, one bicubic support after another) stay scalar: LLVM emits vector gathers
-//! only for CPUs it tunes as having fast ones, and a warp with its positions vectorised and its
-//! gather scalar measured slower than the fixed-point loop (380 against 264 µs at 256²). The
-//! samples' vector is reserved for every pixel and pushed to without a growth path
-//! (`refine::push_reserved`): a possible call in the loop made the compiler keep the bicubic's
-//! sums on the stack (issue 16: −4 % per registration). Step 4 runs on the half level, which
-//! the coarse refinement needs anyway: a quarter of the warp, transforms and products of a
-//! full-resolution Step 4 (issue 16: a registration from scratch or from a prior −27 to −30 %).
+//! The bicubic's 4x4 sums are written in 4-lane vectors (`wide`'s `f32x4`, SSE or NEON;
+//! `warp::bicubic_taps`): one load per row of its support, where LLVM left the same sums on
+//! arrays as scalar chains. The gathers (the bilinear warp's taps, one bicubic support after
+//! another) stay scalar: LLVM emits vector gathers only for CPUs it tunes as having fast ones,
+//! and a warp with its positions vectorised and its gather scalar measured slower than the
+//! fixed-point loop (380 against 264 µs at 256²). The samples' vector is reserved for every
+//! pixel and pushed to without a growth path (`refine::push_reserved`): a possible call in the
+//! loop made the compiler keep the bicubic's sums on the stack (issue 16: −4 % per
+//! registration). Step 4 runs on the half level, which the coarse refinement needs anyway: a
+//! quarter of the warp, transforms and products of a full-resolution Step 4 (issue 16: a
+//! registration from scratch or from a prior −27 to −30 %).
 //! The fine level's steps converge faster than iteratively reweighted least squares would
 //! once near the solution (Newton's steps for Tukey's loss, `homography::NEWTON_NEAR_PX`), on
 //! key gradients that do not read a fine texture short (`refine::derivative`). The normal

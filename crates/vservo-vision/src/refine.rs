@@ -412,9 +412,10 @@ pub(crate) struct Quality {
 
 /// [`Quality`] of `warp`, sampled every `stride` pixels, bilinearly: against the bicubic's
 /// four times the taps, the banks' lowest success and highest mismatch confidences moved by
-/// less than 0.01 (issue 16: 0.570 → 0.562 and 0.136 → 0.138), for ~20 % of this stage. The
-/// samples are summed as they come ([`visit`]), none stored: a registration −3 % (bench pair,
-/// medians of 600 calls, twelve alternated runs: 548 → 530 µs).
+/// less than 0.01 (issue 16: 0.570 → 0.562 and 0.136 → 0.138), and the stage took ~20 % less
+/// time (48 → 38 µs at the minimum of 300 calls). The samples are summed as they come
+/// ([`visit`]), none stored: a registration −3 % (bench pair, medians of 600 calls, twelve
+/// alternated runs: 548 → 530 µs).
 ///
 /// Why blocks: a pattern fixed in the view (a gripper, vignetting) or one bright occluder can
 /// dominate the variance of the whole overlap and correlate at a wrong warp; the median block
