@@ -85,12 +85,7 @@ pub(crate) fn warp_bilinear(
             let tx = (qx & 0xffff_ffff) as f32 * INV_ONE;
             let ty = (qy & 0xffff_ffff) as f32 * INV_ONE;
             let k = (qy >> 32) as usize * w + (qx >> 32) as usize;
-            // One slice for the four taps: one bounds test where four indices took four, and a
-            // register less in a loop that spilled (issue 16: −18 % per warp with the clamp).
-            let taps = &src[k..k + w + 2];
-            let top = taps[0] + tx * (taps[1] - taps[0]);
-            let bot = taps[w] + tx * (taps[w + 1] - taps[w]);
-            *o = top + ty * (bot - top);
+            *o = bilinear_taps(src, w, k, (tx, ty));
         }
     }
 }
@@ -171,7 +166,14 @@ pub(crate) fn bicubic_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
 pub(crate) fn bilinear_inside(img: &[f32], w: usize, x: f32, y: f32) -> f32 {
     let (ix, iy) = (x as i32, y as i32);
     let (tx, ty) = (x - ix as f32, y - iy as f32);
-    let k = iy as usize * w + ix as usize;
+    bilinear_taps(img, w, iy as usize * w + ix as usize, (tx, ty))
+}
+
+/// The 2x2 bilinear interpolation whose top-left tap is `img[k]`, at fractions `(tx, ty)`.
+/// One slice for the four taps: one bounds test where four indices took four, and a register
+/// less in [`warp_bilinear`]'s loop, which spilled (issue 16: −18 % per warp with its clamp).
+#[inline(always)]
+fn bilinear_taps(img: &[f32], w: usize, k: usize, (tx, ty): (f32, f32)) -> f32 {
     let taps = &img[k..k + w + 2];
     let top = taps[0] + tx * (taps[1] - taps[0]);
     let bot = taps[w] + tx * (taps[w + 1] - taps[w]);
